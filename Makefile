@@ -1,0 +1,38 @@
+# Two commands do all the set-up on a fresh machine: `make demo` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: venv demo test lint bench sample clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/batbench demo --out demo_output
+
+lint: $(STAMP)
+	$(BIN)/ruff check batbench tests benchmarks
+	$(BIN)/lint-imports
+
+test: $(STAMP)
+	$(BIN)/ruff check batbench tests benchmarks
+	$(BIN)/lint-imports
+	$(BIN)/python -m pytest -q tests
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/filter_speed.py
+
+# Regenerate the bundled sample (deterministic: same seed, same files).
+sample: $(STAMP)
+	rm -rf data_samples/sample_flight
+	$(BIN)/batbench simulate --out data_samples/sample_flight --frames 240 --cameras 4 --seed 7
+
+clean:
+	rm -rf $(VENV) demo_output .pytest_cache

@@ -1,0 +1,1 @@
+"""tracker layer (see DESIGN.md)."""

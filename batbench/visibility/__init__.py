@@ -1,0 +1,1 @@
+"""visibility layer (see DESIGN.md)."""
