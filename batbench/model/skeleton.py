@@ -1,0 +1,510 @@
+"""The articulated model as data: a TOML file -> a frozen :class:`ArticulatedModel`.
+
+Forward kinematics follows the paper's eq. (1): the frame of bone *i* is its parent's frame,
+moved to the joint, turned by a fixed rest rotation and by the exponential maps of its joint
+angles about fixed axes. Everything is batched over any leading axes of ``q``; the only Python
+loop is over the (few) segments of the kinematic tree, never over poses, sigma points or markers.
+The two sides share one description: the right side is evaluated as the left with the right's
+angles and mirrored through the body's x-z plane, so both sides run in the same vectorised pass.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from batbench.errors import ModelError
+from batbench.model.rotations import (
+    axis_angle_to_matrix,
+    quat_normalize,
+    quat_to_euler,
+    quat_to_matrix,
+)
+
+__all__ = ["ArticulatedModel", "Segment", "Mesh", "load", "BODY_DOF_NAMES"]
+
+BODY_DOF_NAMES = ("body_x", "body_y", "body_z", "body_qw", "body_qx", "body_qy", "body_qz")
+BODY_ANGLE_NAMES = ("body_roll", "body_pitch", "body_yaw")
+
+
+def _rest_matrix(yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    """Rz(yaw) @ Ry(pitch) with positive pitch tipping the bone's x axis ventrally (-z)."""
+    yaw, pitch = np.radians([yaw_deg, pitch_deg])
+    rz = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), yaw)
+    ry = axis_angle_to_matrix(np.array([0.0, 1.0, 0.0]), pitch)
+    return rz @ ry
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One straight bone of one side's kinematic tree.
+
+    Attributes
+    ----------
+    name : str
+    parent : int
+        Index of the parent segment, or -1 for the body.
+    attach : str or (3,) ndarray
+        ``"tip"``/``"base"`` of the parent, or a point in the body frame (m) for body children.
+    base_point, tip_point : str or None
+        Names of the points at the joint and at the end of the bone.
+    length : float
+        Default length, metres (before the model's scale).
+    rest : (3, 3) ndarray
+        Fixed rotation from the parent's frame to the segment's rest frame.
+    axes : (k, 3) ndarray
+        Unit joint axes in the rest frame, applied in order.
+    dof_names : tuple of str
+        Names of the k joint angles (without side prefix).
+    limits : (k, 2) ndarray
+        Joint limits, radians.
+    """
+
+    name: str
+    parent: int
+    attach: object
+    base_point: str | None
+    tip_point: str
+    length: float
+    rest: np.ndarray
+    axes: np.ndarray
+    dof_names: tuple[str, ...]
+    limits: np.ndarray
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """A triangle surface of one or many poses.
+
+    Attributes
+    ----------
+    vertices : (..., n_vertex, 3) ndarray
+        World coordinates, metres.
+    triangles : (n_triangle, 3) int ndarray
+        Vertex indices, shared by every pose of the batch.
+    part : (n_triangle,) int ndarray
+        0 body, 1 wing membrane, 2 tail membrane (for shading).
+    marker_vertex : (n_marker,) int ndarray
+        Index of the vertex each marker sits on, or -1 where the marker is not a mesh vertex.
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    part: np.ndarray
+    marker_vertex: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class ArticulatedModel:
+    """An articulated animal: skeleton tree, joint axes and limits, markers and membranes.
+
+    Build with :func:`load`. The pose vector ``q (..., n_q)`` holds the body position (m), the body
+    quaternion (w, x, y, z) and the joint angles (rad) of every side, in :attr:`dof_names` order.
+    """
+
+    name: str
+    description: str
+    scale: float
+    sides: tuple[str, ...]
+    segments: tuple[Segment, ...]
+    body_semi_axes: np.ndarray
+    body_mesh_resolution: tuple[int, int]
+    body_points: dict = field(repr=False)
+    marker_spec: tuple = field(repr=False)      # ((side or None, point name), ...)
+    side_triangles: tuple = field(repr=False)   # ((point, point, point), ...)
+    between_triangles: tuple = field(repr=False)
+    source: str = ""
+
+    # ------------------------------------------------------------------ names and sizes
+    @cached_property
+    def side_dof_names(self) -> tuple[str, ...]:
+        """Joint-angle names of one side, without the side prefix (23 for bat52)."""
+        return tuple(n for s in self.segments for n in s.dof_names)
+
+    @cached_property
+    def dof_names(self) -> tuple[str, ...]:
+        """Names of the entries of ``q`` (53 for bat52: the quaternion has 4)."""
+        joints = tuple(f"{side}_{n}" for side in self.sides for n in self.side_dof_names)
+        return BODY_DOF_NAMES + joints
+
+    @property
+    def n_q(self) -> int:
+        """Length of the pose vector ``q``."""
+        return len(self.dof_names)
+
+    @property
+    def n_dof(self) -> int:
+        """Degrees of freedom (the quaternion's 4 parameters count 3)."""
+        return self.n_q - 1
+
+    @cached_property
+    def joint_names(self) -> tuple[str, ...]:
+        """Names of the joint angles (``dof_names`` without the body)."""
+        return self.dof_names[len(BODY_DOF_NAMES):]
+
+    @cached_property
+    def angle_names(self) -> tuple[str, ...]:
+        """Names of the exported angles: body roll, pitch, yaw, then every joint angle."""
+        return BODY_ANGLE_NAMES + self.joint_names
+
+    @cached_property
+    def marker_names(self) -> tuple[str, ...]:
+        return tuple(p if s is None else f"{s}_{p}" for s, p in self.marker_spec)
+
+    @property
+    def n_marker(self) -> int:
+        return len(self.marker_spec)
+
+    @cached_property
+    def segment_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.segments)
+
+    @cached_property
+    def default_lengths(self) -> np.ndarray:
+        """Default bone lengths of one side ``(n_segment,)``, metres, scale applied."""
+        return np.array([s.length for s in self.segments]) * self.scale
+
+    def dof_index(self, name: str) -> int:
+        """Position of a named entry in ``q``; raises ModelError naming the valid choices."""
+        try:
+            return self.dof_names.index(name)
+        except ValueError:
+            raise ModelError(f"model {self.name!r} has no dof {name!r}; "
+                             f"valid names are {', '.join(self.dof_names)}") from None
+
+    @property
+    def quaternion_slice(self) -> slice:
+        return slice(3, 7)
+
+    @cached_property
+    def limits(self) -> np.ndarray:
+        """Lower and upper bounds of every entry of ``q`` ``(n_q, 2)``; position unbounded."""
+        body = np.array([[-np.inf, np.inf]] * 3 + [[-1.0, 1.0]] * 4)
+        side = np.concatenate([s.limits for s in self.segments], axis=0)
+        return np.concatenate([body] + [side] * len(self.sides), axis=0)
+
+    def neutral(self, position=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """The reference posture ``(n_q,)``: wings spread flat, identity orientation."""
+        q = np.zeros(self.n_q)
+        q[:3] = position
+        q[3] = 1.0
+        return q
+
+    # ------------------------------------------------------------------ kinematics
+    def _check_q(self, q) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if q.shape[-1:] != (self.n_q,):
+            raise ModelError(f"pose vectors of model {self.name!r} have {self.n_q} entries "
+                             f"(dof_names); got an array of shape {q.shape}")
+        return q
+
+    def _lengths(self, lengths, batch_shape) -> np.ndarray:
+        if lengths is None:
+            return np.broadcast_to(self.default_lengths, (*batch_shape, len(self.segments)))
+        lengths = np.asarray(lengths, dtype=float)
+        if lengths.shape[-1:] != (len(self.segments),):
+            raise ModelError(f"bone lengths of model {self.name!r} are ({len(self.segments)},) "
+                             f"in segment order {self.segment_names}; got shape {lengths.shape}")
+        return lengths
+
+    def segment_frames(self, q, *, lengths=None):
+        """Rotations and joint positions of every segment of every side, in the BODY frame.
+
+        Parameters
+        ----------
+        q : (..., n_q) array_like
+        lengths : (..., n_segment) array_like, optional
+            Bone lengths in metres (both sides); default :attr:`default_lengths`.
+
+        Returns
+        -------
+        rotations : (..., n_side, n_segment, 3, 3) ndarray
+        origins : (..., n_side, n_segment, 3) ndarray
+            Joint (base) position of each segment, metres.
+        tips : (..., n_side, n_segment, 3) ndarray
+            End point of each bone, metres.
+        """
+        q = self._check_q(q)
+        batch = q.shape[:-1]
+        n_side, n_seg = len(self.sides), len(self.segments)
+        L = self._lengths(lengths, batch)[..., None, :]                      # (..., 1, S)
+        angles = q[..., len(BODY_DOF_NAMES):].reshape(*batch, n_side, -1)   # (..., side, 23)
+        rots = [None] * n_seg
+        origins = [None] * n_seg
+        col = 0
+        for i, seg in enumerate(self.segments):
+            if seg.parent < 0:
+                R_parent = np.eye(3)
+                origin = np.broadcast_to(np.asarray(seg.attach) * self.scale, (*batch, n_side, 3))
+            else:
+                R_parent = rots[seg.parent]
+                origin = origins[seg.parent]
+                if seg.attach == "tip":
+                    origin = origin + R_parent[..., :, 0] * L[..., seg.parent, None]
+            R = R_parent @ seg.rest
+            k = len(seg.dof_names)
+            if k:
+                joint = axis_angle_to_matrix(seg.axes, angles[..., col:col + k])  # (...,side,k,3,3)
+                for j in range(k):
+                    R = R @ joint[..., j, :, :]
+            col += k
+            rots[i], origins[i] = R, origin
+        rotations = np.stack(np.broadcast_arrays(*rots), axis=-3)
+        origins = np.stack(np.broadcast_arrays(*origins), axis=-2)
+        tips = origins + rotations[..., :, 0] * L[..., :, None]
+        # right side (and any further side) = left description mirrored through x-z
+        mirror = np.array([1.0, -1.0, 1.0])
+        side_sign = np.ones((n_side, 1, 3))
+        side_sign[1:] = mirror
+        origins = origins * side_sign
+        tips = tips * side_sign
+        rotations = rotations * side_sign[..., None] * side_sign[..., None, :]
+        return rotations, origins, tips
+
+    def body_pose(self, q):
+        """Body rotation ``(..., 3, 3)`` (body -> world) and position ``(..., 3)`` (m)."""
+        q = self._check_q(q)
+        return quat_to_matrix(q[..., 3:7]), q[..., :3]
+
+    @cached_property
+    def _point_index(self) -> dict:
+        """Map (side or None, point name) -> (kind, index) into the FK outputs."""
+        index = {}
+        for name in self.body_points:
+            index[(None, name)] = ("body", name)
+        for si, side in enumerate(self.sides):
+            for k, seg in enumerate(self.segments):
+                if seg.base_point:
+                    index[(side, seg.base_point)] = ("origin", si, k)
+                index[(side, seg.tip_point)] = ("tip", si, k)
+        return index
+
+    def points_body(self, q, *, lengths=None) -> tuple[np.ndarray, tuple]:
+        """Every named point in the body frame ``(..., n_point, 3)`` and the names ``(side, p)``."""
+        _, origins, tips = self.segment_frames(q, lengths=lengths)
+        batch = origins.shape[:-3]
+        names, arrays = [], []
+        for name, xyz in self.body_points.items():
+            names.append((None, name))
+            arrays.append(np.broadcast_to(np.asarray(xyz) * self.scale, (*batch, 3)))
+        for si, side in enumerate(self.sides):
+            for k, seg in enumerate(self.segments):
+                if seg.base_point:
+                    names.append((side, seg.base_point))
+                    arrays.append(origins[..., si, k, :])
+                names.append((side, seg.tip_point))
+                arrays.append(tips[..., si, k, :])
+        return np.stack(arrays, axis=-2), tuple(names)
+
+    @cached_property
+    def _marker_rows(self) -> np.ndarray:
+        _, names = self.points_body(self.neutral())
+        lookup = {n: i for i, n in enumerate(names)}
+        return np.array([lookup[spec] for spec in self.marker_spec])
+
+    def to_world(self, q, xyz_body):
+        """Body-frame points ``(..., n, 3)`` to world coordinates with the body pose of ``q``."""
+        R, p = self.body_pose(q)
+        return np.einsum("...ij,...nj->...ni", R, xyz_body) + p[..., None, :]
+
+    def marker_positions(self, q, *, lengths=None) -> np.ndarray:
+        """World positions of the markers ``(..., n_marker, 3)``, metres.
+
+        Parameters
+        ----------
+        q : (..., n_q) array_like
+            Poses; any leading batch axes.
+        lengths : (..., n_segment) array_like, optional
+            Bone lengths, metres (default :attr:`default_lengths`).
+        """
+        pts, _ = self.points_body(q, lengths=lengths)
+        return self.to_world(q, pts[..., self._marker_rows, :])
+
+    def forward_kinematics(self, q, *, lengths=None):
+        """World frames of every segment: rotations ``(..., n_side, n_segment, 3, 3)``,
+        joint positions and bone tips ``(..., n_side, n_segment, 3)`` (m)."""
+        rot, origins, tips = self.segment_frames(q, lengths=lengths)
+        R, p = self.body_pose(q)
+        Rb = R[..., None, None, :, :]
+        pb = p[..., None, None, :]
+        world_rot = Rb @ rot
+        world_origins = np.einsum("...ij,...j->...i", Rb, origins) + pb
+        world_tips = np.einsum("...ij,...j->...i", Rb, tips) + pb
+        return world_rot, world_origins, world_tips
+
+    def joint_angles(self, q) -> np.ndarray:
+        """Angles in :attr:`angle_names` order ``(..., n_angle)``, radians: body roll, pitch,
+        yaw from the quaternion, then the joint angles as they are in ``q``."""
+        q = self._check_q(q)
+        return np.concatenate([quat_to_euler(q[..., 3:7]), q[..., 7:]], axis=-1)
+
+    def normalize(self, q) -> np.ndarray:
+        """A copy of ``q`` with its body quaternion scaled to unit norm."""
+        q = np.array(self._check_q(q), dtype=float)
+        q[..., 3:7] = quat_normalize(q[..., 3:7])
+        return q
+
+    # ------------------------------------------------------------------ mesh
+    @cached_property
+    def _body_sphere(self):
+        """Unit-sphere vertices ``(n, 3)`` and triangles of the body ellipsoid (poles on x)."""
+        n_around, n_along = self.body_mesh_resolution
+        theta = np.linspace(0, np.pi, n_along + 2)[1:-1]          # from the head to the tail
+        phi = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
+        tt, pp = np.meshgrid(theta, phi, indexing="ij")
+        ring = np.stack([np.cos(tt), np.sin(tt) * np.cos(pp), np.sin(tt) * np.sin(pp)], -1)
+        verts = np.concatenate([[[1.0, 0, 0]], ring.reshape(-1, 3), [[-1.0, 0, 0]]])
+        tris = []
+        ring_index = np.arange(n_along * n_around).reshape(n_along, n_around) + 1
+        nxt = np.roll(ring_index, -1, axis=1)
+        tris += list(zip(np.zeros(n_around, int), nxt[0], ring_index[0], strict=True))
+        for r in range(n_along - 1):
+            a, b = ring_index[r], nxt[r]
+            c, d = ring_index[r + 1], nxt[r + 1]
+            tris += list(zip(a, b, d, strict=True)) + list(zip(a, d, c, strict=True))
+        last = len(verts) - 1
+        tris += list(zip(np.full(n_around, last), ring_index[-1], nxt[-1], strict=True))
+        return verts, np.array(tris, dtype=int)
+
+    @cached_property
+    def _mesh_topology(self):
+        _, names = self.points_body(self.neutral())
+        lookup = {n: i for i, n in enumerate(names)}
+        sphere, sphere_tris = self._body_sphere
+        offset = len(names)
+
+        def idx(side, point):
+            key = (None, point) if (None, point) in lookup else (side, point)
+            if key not in lookup:
+                raise ModelError(f"membrane of model {self.name!r} names unknown point {point!r}")
+            return lookup[key]
+
+        tris, part = [], []
+        for side in self.sides:
+            for tri in self.side_triangles:
+                tris.append([idx(side, p) for p in tri])
+                part.append(2 if "tail" in tri else 1)
+        for tri in self.between_triangles:
+            tris.append([lookup[(p.split("_", 1)[0], p.split("_", 1)[1])] for p in tri])
+            part.append(2)
+        tris = np.array(tris, dtype=int).reshape(-1, 3)
+        all_tris = np.concatenate([tris, sphere_tris + offset])
+        all_part = np.concatenate([part, np.zeros(len(sphere_tris), int)])
+        # markers on the body surface are not vertices (-1); joint markers are
+        marker_vertex = np.array([lookup[s] if s[0] is not None else -1 for s in self.marker_spec])
+        return all_tris, all_part, marker_vertex, sphere * self.body_semi_axes * self.scale
+
+    def mesh(self, q, *, lengths=None) -> Mesh:
+        """Surface mesh of poses ``(..., n_q)``: body ellipsoid, wing and tail membranes.
+
+        Vertices are the skeleton's named points followed by the body ellipsoid's vertices, so
+        joint markers are mesh vertices (see :attr:`Mesh.marker_vertex`). Cheap enough to rebuild
+        every frame (one FK pass plus a fixed topology).
+        """
+        tris, part, marker_vertex, body_verts = self._mesh_topology
+        pts, _ = self.points_body(q, lengths=lengths)
+        body = np.broadcast_to(body_verts, (*pts.shape[:-2], *body_verts.shape))
+        verts = self.to_world(q, np.concatenate([pts, body], axis=-2))
+        return Mesh(vertices=verts, triangles=tris, part=part, marker_vertex=marker_vertex)
+
+
+# ---------------------------------------------------------------------- loading
+def _require(table: dict, key: str, where: str):
+    if key not in table:
+        raise ModelError(f"{where}: missing field {key!r}")
+    return table[key]
+
+
+def _parse(data: dict, source: str) -> ArticulatedModel:
+    head = _require(data, "model", source)
+    sides = tuple(head.get("sides", ["left", "right"]))
+    if len(sides) != 2 or head.get("mirror_axis", "y") != "y":
+        raise ModelError(f"{source}: only two sides mirrored through y are supported, got {sides}")
+    body = _require(data, "body", source)
+    segments, names = [], []
+    for k, raw in enumerate(_require(data, "segment", source)):
+        where = f"{source}: segment {k} ({raw.get('name', '?')})"
+        name = _require(raw, "name", where)
+        parent_name = _require(raw, "parent", where)
+        if parent_name == "body":
+            parent = -1
+            attach = np.asarray(_require(raw, "attach", where), dtype=float)
+            if attach.shape != (3,):
+                raise ModelError(f"{where}: a body attachment is a point [x, y, z] in metres")
+        else:
+            if parent_name not in names:
+                raise ModelError(f"{where}: parent {parent_name!r} must be defined before it")
+            parent = names.index(parent_name)
+            attach = raw.get("attach", "tip")
+            if attach not in ("tip", "base"):
+                raise ModelError(f"{where}: attach must be 'tip', 'base' or a body point")
+        dofs = raw.get("dof", [])
+        axes = np.array([_require(d, "axis", where) for d in dofs], dtype=float).reshape(-1, 3)
+        norms = np.linalg.norm(axes, axis=1)
+        if np.any(np.abs(norms - 1) > 1e-9):
+            raise ModelError(f"{where}: joint axes must be unit vectors, got norms {norms}")
+        limits = np.radians(np.array([d.get("limits", [-180, 180]) for d in dofs],
+                                     dtype=float).reshape(-1, 2))
+        length = float(_require(raw, "length", where))
+        if not length > 0:
+            raise ModelError(f"{where}: length must be positive metres, got {length}")
+        rest = raw.get("rest", [0.0, 0.0])
+        segments.append(Segment(
+            name=name, parent=parent, attach=attach, base_point=raw.get("base_point"),
+            tip_point=_require(raw, "tip_point", where), length=length,
+            rest=_rest_matrix(*rest), axes=axes,
+            dof_names=tuple(_require(d, "name", where) for d in dofs), limits=limits))
+        names.append(name)
+    markers = _require(data, "markers", source)
+    spec = tuple((None, m) for m in markers.get("body", [])) + tuple(
+        (side, m) for side in sides for m in markers.get("side", []))
+    membranes = data.get("membranes", {})
+    model = ArticulatedModel(
+        name=head.get("name", Path(source).stem), description=head.get("description", ""),
+        scale=float(head.get("scale", 1.0)), sides=sides, segments=tuple(segments),
+        body_semi_axes=np.asarray(_require(body, "semi_axes", source), dtype=float),
+        body_mesh_resolution=tuple(body.get("mesh_resolution", [12, 8])),
+        body_points={k: np.asarray(v, dtype=float) for k, v in body.get("points", {}).items()},
+        marker_spec=spec,
+        side_triangles=tuple(tuple(t) for t in membranes.get("side", [])),
+        between_triangles=tuple(tuple(t) for t in membranes.get("between_sides", [])),
+        source=source)
+    _, point_names = model.points_body(model.neutral())
+    missing = [m for m, s in zip(model.marker_names, spec, strict=True) if s not in point_names]
+    if missing:
+        raise ModelError(f"{source}: markers {missing} are attached to no point of the skeleton")
+    model._mesh_topology  # noqa: B018 - validates the membrane names at load time
+    return model
+
+
+def load(name_or_path: str | Path = "bat52") -> ArticulatedModel:
+    """Load an articulated model by name (a file shipped in ``batbench/model``) or path.
+
+    Examples
+    --------
+    >>> model = load("bat52")
+    >>> model.n_dof, len(model.dof_names), len(model.marker_names)
+    (52, 53, 32)
+    """
+    path = Path(name_or_path)
+    if path.suffix == ".toml" and path.exists():
+        text, source = path.read_text(), str(path)
+    else:
+        try:
+            res = resources.files("batbench.model").joinpath(f"{name_or_path}.toml")
+            text, source = res.read_text(), f"{name_or_path}.toml"
+        except FileNotFoundError:
+            shipped = sorted(p.name[:-5] for p in resources.files("batbench.model").iterdir()
+                             if p.name.endswith(".toml"))
+            raise ModelError(f"no model {name_or_path!r}: give a path to a .toml file or one of "
+                             f"{shipped}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"{source}: not valid TOML ({exc})") from None
+    return _parse(data, source)
