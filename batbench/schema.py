@@ -1,0 +1,198 @@
+"""The one place that spells dimension names, variable names, units and attributes.
+
+Every Dataset batbench writes or reads (observations, truth, track) is built here, so the names of
+DESIGN.md's data contract live in exactly one file. Glossary of dimensions:
+
+==============  ==========================================================================
+``frame``       0-based frame index of the sequence (coordinate ``time`` in seconds beside it)
+``camera``      camera names, in calibration file order (never sorted)
+``marker``      model marker names (``body_front``, ``left_d3_tip`` ...)
+``dof``         entries of the pose vector q (53 for bat52: the quaternion has 4)
+``angle``       exported angle names (body roll, pitch, yaw, then every joint angle)
+``state``       entries of the filter state (q, velocities, estimated constants);
+                ``state_col`` is the same list, the column axis of a covariance factor
+``xyz_axis``    ``["x", "y", "z"]`` world axes, metres
+``uv_axis``     ``["u", "v"]`` OpenCV pixels (top-left origin, 0-based pixel centres)
+``uv_axis_col`` second axis of a 2x2 pixel covariance
+==============  ==========================================================================
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from enum import IntEnum
+
+import numpy as np
+import xarray as xr
+
+__all__ = [
+    "FRAME", "TIME", "CAMERA", "MARKER", "DOF", "ANGLE", "STATE", "STATE_COL", "XYZ_AXIS",
+    "UV_AXIS", "UV_AXIS_COL", "Source", "VARIABLES", "observations_dataset", "truth_dataset",
+    "annotate", "global_attrs", "PIXEL_CONVENTION",
+]
+
+FRAME, TIME, CAMERA, MARKER = "frame", "time", "camera", "marker"
+DOF, ANGLE, STATE, STATE_COL = "dof", "angle", "state", "state_col"
+XYZ_AXIS, UV_AXIS, UV_AXIS_COL = "xyz_axis", "uv_axis", "uv_axis_col"
+PIXEL_CONVENTION = "opencv: origin top-left, u right, v down, pixel centres at integers, 0-based"
+
+
+class Source(IntEnum):
+    """Where a 2D measurement came from (``observed_source``, ``source`` variables, int8)."""
+
+    NONE = 0
+    CORNER = 1
+    FLOW = 2
+    USER = 3
+    IMPORTED = 4
+    SIMULATED = 5
+
+
+SOURCE_MEANINGS = " ".join(s.name.lower() for s in Source)
+
+# name: (dims, units, long_name)
+VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
+    # observations
+    "uv": ((FRAME, CAMERA, MARKER, UV_AXIS), "pixel", "2D marker position (OpenCV pixels)"),
+    "sigma": ((FRAME, CAMERA, MARKER), "pixel", "standard deviation of a 2D marker position"),
+    "source": ((FRAME, CAMERA, MARKER), "1", "origin of a 2D marker position"),
+    # truth and track
+    "q": ((FRAME, DOF), "", "pose parameters (m for body position, 1 for the quaternion, "
+                            "rad for joint angles)"),
+    "q_std": ((FRAME, DOF), "", "posterior standard deviation of the pose parameters"),
+    "joint_angle": ((FRAME, ANGLE), "degree", "joint and body angles"),
+    "joint_angle_std": ((FRAME, ANGLE), "degree", "posterior standard deviation of the angles"),
+    "marker_xyz": ((FRAME, MARKER, XYZ_AXIS), "m", "3D marker position (world frame)"),
+    "marker_xyz_std": ((FRAME, MARKER, XYZ_AXIS), "m", "posterior standard deviation of the "
+                                                      "3D marker position"),
+    "visible": ((FRAME, CAMERA, MARKER), "1", "marker visible in the camera (1) or not (0)"),
+    "chol_cov": ((FRAME, STATE, STATE_COL), "", "lower Cholesky factor of the filter state "
+                                               "covariance (units of the state entries)"),
+    "state_mean": ((FRAME, STATE), "", "filter state mean"),
+    "observed_uv": ((FRAME, CAMERA, MARKER, UV_AXIS), "pixel", "2D measurement used in the "
+                                                               "update (NaN = none)"),
+    "observed_sigma": ((FRAME, CAMERA, MARKER), "pixel", "standard deviation of the 2D "
+                                                          "measurement used in the update"),
+    "observed_source": ((FRAME, CAMERA, MARKER), "1", "origin of the 2D measurement"),
+    "predicted_uv": ((FRAME, CAMERA, MARKER, UV_AXIS), "pixel", "predicted 2D marker position"),
+    "predicted_uv_cov": ((FRAME, CAMERA, MARKER, UV_AXIS, UV_AXIS_COL), "pixel2",
+                         "covariance of the predicted 2D marker position"),
+    "reprojection_error": ((FRAME, CAMERA, MARKER), "pixel", "distance between the measurement "
+                                                             "and the posterior projection"),
+    "nis": ((FRAME,), "1", "normalised innovation squared of the update"),
+    "n_measurements": ((FRAME,), "1", "number of scalar measurements in the update"),
+    "log_likelihood": ((FRAME,), "1", "log-likelihood of the measurements of the frame"),
+    "diverged": ((FRAME,), "1", "innovation failed the consistency gate (1) or not (0)"),
+    "bone_length": ((FRAME, "segment"), "m", "estimated bone length"),
+}
+
+
+def annotate(ds: xr.Dataset) -> xr.Dataset:
+    """Attach ``units`` and ``long_name`` (CF) to every known variable and coordinate of ``ds``."""
+    for name, var in ds.data_vars.items():
+        if name in VARIABLES:
+            _, units, long_name = VARIABLES[name]
+            var.attrs.setdefault("long_name", long_name)
+            if units:
+                var.attrs.setdefault("units", units)
+            if name in ("source", "observed_source"):
+                var.attrs.setdefault("flag_values", np.array([int(s) for s in Source], np.int8))
+                var.attrs.setdefault("flag_meanings", SOURCE_MEANINGS)
+    if TIME in ds.coords:
+        ds[TIME].attrs.update(units="s", long_name="time since the first frame")
+    if FRAME in ds.coords:
+        ds[FRAME].attrs.update(long_name="0-based frame index")
+    if XYZ_AXIS in ds.coords:
+        ds[XYZ_AXIS].attrs.update(long_name="world axis (right-handed, z up)")
+    if UV_AXIS in ds.coords:
+        ds[UV_AXIS].attrs.update(long_name="pixel axis: " + PIXEL_CONVENTION)
+    return ds
+
+
+def global_attrs(*, title: str, model: str, fps: float, **extra) -> dict:
+    """CF global attributes shared by every file batbench writes (NetCDF-safe types only)."""
+    from batbench import __version__
+
+    attrs = {
+        "Conventions": "CF-1.10",
+        "title": title,
+        "model": model,
+        "batbench_version": __version__,
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "fps": float(fps),
+        "pixel_convention": PIXEL_CONVENTION,
+    }
+    for key, value in extra.items():
+        if isinstance(value, bool):
+            value = int(value)
+        if value is None or isinstance(value, dict):
+            raise TypeError(f"attribute {key!r}: NetCDF attributes cannot be None or dict")
+        attrs[key] = value
+    return attrs
+
+
+def _coords(frames, fps, cameras=None, markers=None):
+    frames = np.asarray(frames, dtype=np.int64)
+    coords = {FRAME: frames, TIME: (FRAME, frames / float(fps))}
+    if cameras is not None:
+        coords[CAMERA] = np.asarray(list(cameras), dtype=object)
+    if markers is not None:
+        coords[MARKER] = np.asarray(list(markers), dtype=object)
+    coords[UV_AXIS] = np.array(["u", "v"], dtype=object)
+    return coords
+
+
+def observations_dataset(uv, sigma, source, *, frames, fps, cameras, markers, title="",
+                         model="bat52", **attrs) -> xr.Dataset:
+    """The Observations Dataset of the data contract.
+
+    Parameters
+    ----------
+    uv : (n_frame, n_camera, n_marker, 2) array_like
+        OpenCV pixels, NaN = not observed.
+    sigma : (n_frame, n_camera, n_marker) array_like
+        Pixel standard deviation of each observation (NaN where not observed).
+    source : (n_frame, n_camera, n_marker) array_like of int
+        :class:`Source` flags.
+    frames : (n_frame,) array_like of int
+    fps : float
+        Frames per second; ``time = frame / fps``.
+    cameras, markers : sequence of str
+    """
+    ds = xr.Dataset(
+        {
+            "uv": (VARIABLES["uv"][0], np.asarray(uv, dtype=float)),
+            "sigma": (VARIABLES["sigma"][0], np.asarray(sigma, dtype=float)),
+            "source": (VARIABLES["source"][0], np.asarray(source, dtype=np.int8)),
+        },
+        coords=_coords(frames, fps, cameras, markers),
+        attrs=global_attrs(title=title or "batbench 2D marker observations", model=model,
+                           fps=fps, **attrs),
+    )
+    return annotate(ds)
+
+
+def truth_dataset(q, joint_angle_deg, marker_xyz, uv, visible, *, frames, fps, cameras, markers,
+                  dof_names, angle_names, title="", model="bat52", **attrs) -> xr.Dataset:
+    """The truth Dataset of a simulated sequence (track names plus ``uv`` and ``visible``).
+
+    Shapes: ``q (F, n_q)``, ``joint_angle_deg (F, n_angle)`` degrees, ``marker_xyz (F, M, 3)`` m,
+    ``uv (F, C, M, 2)`` px, ``visible (F, C, M)`` bool.
+    """
+    coords = _coords(frames, fps, cameras, markers)
+    coords[DOF] = np.asarray(list(dof_names), dtype=object)
+    coords[ANGLE] = np.asarray(list(angle_names), dtype=object)
+    coords[XYZ_AXIS] = np.array(["x", "y", "z"], dtype=object)
+    ds = xr.Dataset(
+        {
+            "q": (VARIABLES["q"][0], np.asarray(q, dtype=float)),
+            "joint_angle": (VARIABLES["joint_angle"][0], np.asarray(joint_angle_deg, dtype=float)),
+            "marker_xyz": (VARIABLES["marker_xyz"][0], np.asarray(marker_xyz, dtype=float)),
+            "uv": (VARIABLES["uv"][0], np.asarray(uv, dtype=float)),
+            "visible": (VARIABLES["visible"][0], np.asarray(visible, dtype=np.int8)),
+        },
+        coords=coords,
+        attrs=global_attrs(title=title or "batbench simulated ground truth", model=model,
+                           fps=fps, **attrs),
+    )
+    return annotate(ds)
