@@ -135,10 +135,10 @@ def _coords(frames, fps, cameras=None, markers=None):
     frames = np.asarray(frames, dtype=np.int64)
     coords = {FRAME: frames, TIME: (FRAME, frames / float(fps))}
     if cameras is not None:
-        coords[CAMERA] = np.asarray(list(cameras), dtype=object)
+        coords[CAMERA] = np.asarray(list(cameras), dtype=str)
     if markers is not None:
-        coords[MARKER] = np.asarray(list(markers), dtype=object)
-    coords[UV_AXIS] = np.array(["u", "v"], dtype=object)
+        coords[MARKER] = np.asarray(list(markers), dtype=str)
+    coords[UV_AXIS] = np.array(["u", "v"], dtype=str)
     return coords
 
 
@@ -180,9 +180,9 @@ def truth_dataset(q, joint_angle_deg, marker_xyz, uv, visible, *, frames, fps, c
     ``uv (F, C, M, 2)`` px, ``visible (F, C, M)`` bool.
     """
     coords = _coords(frames, fps, cameras, markers)
-    coords[DOF] = np.asarray(list(dof_names), dtype=object)
-    coords[ANGLE] = np.asarray(list(angle_names), dtype=object)
-    coords[XYZ_AXIS] = np.array(["x", "y", "z"], dtype=object)
+    coords[DOF] = np.asarray(list(dof_names), dtype=str)
+    coords[ANGLE] = np.asarray(list(angle_names), dtype=str)
+    coords[XYZ_AXIS] = np.array(["x", "y", "z"], dtype=str)
     ds = xr.Dataset(
         {
             "q": (VARIABLES["q"][0], np.asarray(q, dtype=float)),

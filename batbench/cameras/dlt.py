@@ -38,6 +38,7 @@ __all__ = [
     "camera_to_dlt",
     "dlt_to_camera",
     "dlt_to_projection",
+    "dlt_change_convention",
     "projection_to_dlt",
     "dlt_project",
     "dlt_triangulate",
@@ -141,6 +142,45 @@ def projection_to_dlt(P) -> np.ndarray:
                                "and the 11-parameter DLT cannot represent this camera")
     L = P / p34[..., None, None]
     return L.reshape(P.shape[:-2] + (12,))[..., :11]
+
+
+def dlt_change_convention(
+    coefs,
+    *,
+    image_height,
+    from_origin: str,
+    from_index_base: int,
+    to_origin: str = "top-left",
+    to_index_base: int = 0,
+) -> np.ndarray:
+    """Re-express DLT coefficients for pixels of another convention.
+
+    Parameters
+    ----------
+    coefs : (C, 11) or (11,) array_like
+    image_height : float or (C,) array_like, keyword-only
+        Image height(s), px.
+    from_origin, from_index_base : keyword-only
+        Convention the coefficients were fitted in.
+    to_origin, to_index_base : keyword-only
+        Wanted convention (default OpenCV: top-left, 0-based).
+
+    Returns
+    -------
+    (C, 11) or (11,) ndarray
+        Coefficients that map world points to the same image positions in the new convention;
+        converting the points with :func:`pixels_to_opencv` and the coefficients with this
+        gives the same 3D reconstruction.
+    """
+    c, single = _as_coefs(coefs)
+    heights = np.broadcast_to(np.asarray(image_height, dtype=float), (c.shape[0],))
+    out = []
+    for ci, h in zip(c, heights, strict=True):  # a loop over cameras (a handful), not points
+        a_from = pixel_convention_matrix(h, origin=from_origin, index_base=from_index_base)
+        a_to = pixel_convention_matrix(h, origin=to_origin, index_base=to_index_base)
+        out.append(projection_to_dlt(a_to @ np.linalg.solve(a_from, dlt_to_projection(ci))))
+    out = np.stack(out)
+    return out[0] if single else out
 
 
 def camera_to_dlt(
@@ -289,10 +329,11 @@ def dlt_triangulate(coefs, uv) -> DltReconstruction:
         (v L9 - L5) X + (v L10 - L6) Y + (v L11 - L7) Z = L8 - v
 
     solved in the least-squares sense (QR, as MATLAB's ``linsolve``). The residual is DLTdv's
-    ``rmse = sqrt(sum(r²) / (2k - 3))`` over the ``2k`` algebraic residuals ``r`` of the ``k``
-    views used (so with 2 views the denominator is 1); it is what DLTdv writes to
-    ``xyzres.csv`` as ``dltres``. Note it is an algebraic residual (pixels scaled by the DLT
-    denominator), not the geometric reprojection error.
+    ``dltres`` as written to ``xyzres.csv``: the point is reprojected with the same
+    coefficients (``dlt_inverse``) and ``rmse = sqrt(sum(d²) / (2k - 3))`` over the ``2k``
+    pixel differences ``d`` (u and v) of the ``k`` views used — a root-mean-square reprojection
+    error with ``2k - 3`` degrees of freedom (so with 2 views the denominator is 1). Checked
+    against DLTdv7 exports (starling and cave-bat data): equal to the 6 printed decimals.
 
     Parameters
     ----------
@@ -334,10 +375,11 @@ def dlt_triangulate(coefs, uv) -> DltReconstruction:
     q, r = np.linalg.qr(m1s)
     qtb = np.swapaxes(q, -1, -2) @ m2
     xyz = np.linalg.solve(r, qtb)[..., 0]  # (..., N, 3)
-    resid = m2[..., 0] - (m1 @ xyz[..., None])[..., 0]
+    xyz[~ok] = np.nan
+    pred = dlt_project(c, xyz)  # (..., C, N, 2)
+    sq = np.where(valid, ((pred - uv) ** 2).sum(axis=-1), 0.0).sum(axis=-2)  # (..., N)
     dof = 2 * n_views - 3
     with np.errstate(invalid="ignore", divide="ignore"):
-        rmse = np.sqrt((resid**2).sum(axis=-1) / dof)
-    xyz[~ok] = np.nan
+        rmse = np.sqrt(sq / dof)
     rmse = np.where(ok, rmse, np.nan)
     return DltReconstruction(xyz=xyz, residual=rmse, n_views=n_views)
