@@ -171,6 +171,17 @@ def test_custom_lengths_and_scale():
     i, j = MODEL.marker_names.index("left_shoulder"), MODEL.marker_names.index("left_elbow")
     np.testing.assert_allclose(np.linalg.norm(doubled[j] - doubled[i]),
                                2 * np.linalg.norm(base[j] - base[i]))
+    # an overall scale multiplies every body-frame distance, batched
+    rng = np.random.default_rng(5)
+    q = random_poses(rng, (3,))
+    s = np.array([0.9, 1.0, 1.2])
+    scaled = MODEL.marker_positions(q, scale=s)
+    ref = MODEL.marker_positions(q)
+    centre = q[:, None, :3]
+    np.testing.assert_allclose(scaled - centre, (ref - centre) * s[:, None, None], atol=1e-14)
+    mesh = MODEL.mesh(q, scale=s)
+    np.testing.assert_allclose(mesh.vertices - centre,
+                               (MODEL.mesh(q).vertices - centre) * s[:, None, None], atol=1e-14)
 
 
 def test_mesh_topology():

@@ -212,7 +212,7 @@ class ArticulatedModel:
                              f"in segment order {self.segment_names}; got shape {lengths.shape}")
         return lengths
 
-    def segment_frames(self, q, *, lengths=None):
+    def segment_frames(self, q, *, lengths=None, scale=None):
         """Rotations and joint positions of every segment of every side, in the BODY frame.
 
         Parameters
@@ -220,6 +220,9 @@ class ArticulatedModel:
         q : (..., n_q) array_like
         lengths : (..., n_segment) array_like, optional
             Bone lengths in metres (both sides); default :attr:`default_lengths`.
+        scale : (...) array_like, optional
+            Overall size factor applied to every length and attachment point (an animal
+            larger or smaller than the model); default 1.
 
         Returns
         -------
@@ -264,6 +267,9 @@ class ArticulatedModel:
         origins = origins * side_sign
         tips = tips * side_sign
         rotations = rotations * side_sign[..., None] * side_sign[..., None, :]
+        if scale is not None:
+            factor = np.asarray(scale, dtype=float)[..., None, None, None]
+            origins, tips = origins * factor, tips * factor
         return rotations, origins, tips
 
     def body_pose(self, q):
@@ -284,14 +290,15 @@ class ArticulatedModel:
                 index[(side, seg.tip_point)] = ("tip", si, k)
         return index
 
-    def points_body(self, q, *, lengths=None) -> tuple[np.ndarray, tuple]:
+    def points_body(self, q, *, lengths=None, scale=None) -> tuple[np.ndarray, tuple]:
         """Every named point in the body frame ``(..., n_point, 3)`` and the names ``(side, p)``."""
-        _, origins, tips = self.segment_frames(q, lengths=lengths)
+        _, origins, tips = self.segment_frames(q, lengths=lengths, scale=scale)
         batch = origins.shape[:-3]
+        factor = 1.0 if scale is None else np.asarray(scale, dtype=float)[..., None]
         names, arrays = [], []
         for name, xyz in self.body_points.items():
             names.append((None, name))
-            arrays.append(np.broadcast_to(np.asarray(xyz) * self.scale, (*batch, 3)))
+            arrays.append(np.broadcast_to(np.asarray(xyz) * self.scale * factor, (*batch, 3)))
         for si, side in enumerate(self.sides):
             for k, seg in enumerate(self.segments):
                 if seg.base_point:
@@ -312,7 +319,7 @@ class ArticulatedModel:
         R, p = self.body_pose(q)
         return np.einsum("...ij,...nj->...ni", R, xyz_body) + p[..., None, :]
 
-    def marker_positions(self, q, *, lengths=None) -> np.ndarray:
+    def marker_positions(self, q, *, lengths=None, scale=None) -> np.ndarray:
         """World positions of the markers ``(..., n_marker, 3)``, metres.
 
         Parameters
@@ -321,14 +328,16 @@ class ArticulatedModel:
             Poses; any leading batch axes.
         lengths : (..., n_segment) array_like, optional
             Bone lengths, metres (default :attr:`default_lengths`).
+        scale : (...) array_like, optional
+            Overall size factor (see :meth:`segment_frames`).
         """
-        pts, _ = self.points_body(q, lengths=lengths)
+        pts, _ = self.points_body(q, lengths=lengths, scale=scale)
         return self.to_world(q, pts[..., self._marker_rows, :])
 
-    def forward_kinematics(self, q, *, lengths=None):
+    def forward_kinematics(self, q, *, lengths=None, scale=None):
         """World frames of every segment: rotations ``(..., n_side, n_segment, 3, 3)``,
         joint positions and bone tips ``(..., n_side, n_segment, 3)`` (m)."""
-        rot, origins, tips = self.segment_frames(q, lengths=lengths)
+        rot, origins, tips = self.segment_frames(q, lengths=lengths, scale=scale)
         R, p = self.body_pose(q)
         Rb = R[..., None, None, :, :]
         pb = p[..., None, None, :]
@@ -399,7 +408,7 @@ class ArticulatedModel:
         marker_vertex = np.array([lookup[s] if s[0] is not None else -1 for s in self.marker_spec])
         return all_tris, all_part, marker_vertex, sphere * self.body_semi_axes * self.scale
 
-    def mesh(self, q, *, lengths=None) -> Mesh:
+    def mesh(self, q, *, lengths=None, scale=None) -> Mesh:
         """Surface mesh of poses ``(..., n_q)``: body ellipsoid, wing and tail membranes.
 
         Vertices are the skeleton's named points followed by the body ellipsoid's vertices, so
@@ -407,8 +416,9 @@ class ArticulatedModel:
         every frame (one FK pass plus a fixed topology).
         """
         tris, part, marker_vertex, body_verts = self._mesh_topology
-        pts, _ = self.points_body(q, lengths=lengths)
-        body = np.broadcast_to(body_verts, (*pts.shape[:-2], *body_verts.shape))
+        pts, _ = self.points_body(q, lengths=lengths, scale=scale)
+        factor = 1.0 if scale is None else np.asarray(scale, dtype=float)[..., None, None]
+        body = np.broadcast_to(body_verts * factor, (*pts.shape[:-2], *body_verts.shape))
         verts = self.to_world(q, np.concatenate([pts, body], axis=-2))
         return Mesh(vertices=verts, triangles=tris, part=part, marker_vertex=marker_vertex)
 

@@ -65,7 +65,7 @@ def occluded_by_mesh(vertices, triangles, marker_xyz, camera_centers, *, marker_
     return hit.any(axis=-1)
 
 
-def marker_visibility(model, q, rig, *, lengths=None, check_occlusion=True):
+def marker_visibility(model, q, rig, *, lengths=None, scale=None, check_occlusion=True):
     """Visibility of every marker in every camera for poses ``q (..., n_q)``.
 
     A marker is visible where it projects inside the image, lies in front of the camera and
@@ -77,13 +77,15 @@ def marker_visibility(model, q, rig, *, lengths=None, check_occlusion=True):
     q : (..., n_q) array_like
     rig : CameraRig
     lengths : (..., n_segment) array_like, optional
+    scale : (...) array_like, optional
+        Overall size factor of the animal.
 
     Returns
     -------
     (..., n_camera, n_marker) bool ndarray
     """
-    mesh = model.mesh(q, lengths=lengths)
-    markers = model.marker_positions(q, lengths=lengths)
+    mesh = model.mesh(q, lengths=lengths, scale=scale)
+    markers = model.marker_positions(q, lengths=lengths, scale=scale)
     uv = rig.project(markers)
     visible = rig.in_front(markers) & rig.in_image(uv)
     if check_occlusion:
