@@ -268,7 +268,10 @@ class Camera:
                 f"camera {name!r}, field 'rvec': must be 3 finite numbers; got {rvec.tolist()}"
             )
         R, _ = cv2.Rodrigues(rvec.reshape(3, 1))
-        return cls(name, size, K, dist, R, t)
+        cam = cls(name, size, K, dist, R, t)
+        # keep the given vector so that read -> write reproduces a calibration file exactly
+        object.__setattr__(cam, "_rvec_given", _readonly(rvec))
+        return cam
 
     @classmethod
     def look_at(
@@ -319,7 +322,13 @@ class Camera:
 
     @property
     def rvec(self) -> np.ndarray:
-        """Rodrigues vector of ``R``, ``(3,)`` radians (OpenCV ``rvec``)."""
+        """Rodrigues vector of ``R``, ``(3,)`` radians (OpenCV ``rvec``).
+
+        For a camera built by :meth:`from_rodrigues` this is the vector it was given.
+        """
+        given = self.__dict__.get("_rvec_given")
+        if given is not None:
+            return given.copy()
         rvec, _ = cv2.Rodrigues(np.ascontiguousarray(self.R))
         return rvec.reshape(3)
 
@@ -407,7 +416,11 @@ class Camera:
         """A copy with some fields changed (validated again)."""
         kw = {f: getattr(self, f) for f in ("name", "size", "K", "dist", "R", "t")}
         kw.update(changes)
-        return Camera(**kw)
+        cam = Camera(**kw)
+        given = self.__dict__.get("_rvec_given")
+        if given is not None and "R" not in changes:
+            object.__setattr__(cam, "_rvec_given", given)
+        return cam
 
     def __repr__(self) -> str:
         return (f"Camera(name={self.name!r}, size={self.size}, f=({self.K[0, 0]:.6g}, "

@@ -1,1 +1,26 @@
-"""io layer (see DESIGN.md)."""
+"""io layer (see DESIGN.md): file formats in and out; xarray lives here.
+
+A plain list of re-exports (``name as name`` marks them public for linters and type checkers).
+"""
+
+from batbench.io.calibration import check_camera_count as check_camera_count
+from batbench.io.calibration import read_calibration as read_calibration
+from batbench.io.calibration import read_calibration_metadata as read_calibration_metadata
+from batbench.io.calibration import write_calibration as write_calibration
+from batbench.io.dltdv import DltdvPoints as DltdvPoints
+from batbench.io.dltdv import DltdvResiduals as DltdvResiduals
+from batbench.io.dltdv import DltdvXyz as DltdvXyz
+from batbench.io.dltdv import EasyWandProfile as EasyWandProfile
+from batbench.io.dltdv import distort_easywand as distort_easywand
+from batbench.io.dltdv import read_dlt_coefficients as read_dlt_coefficients
+from batbench.io.dltdv import read_dltdv_offsets as read_dltdv_offsets
+from batbench.io.dltdv import read_dltdv_points as read_dltdv_points
+from batbench.io.dltdv import read_dltdv_residuals as read_dltdv_residuals
+from batbench.io.dltdv import read_dltdv_xyz as read_dltdv_xyz
+from batbench.io.dltdv import read_easywand_profile as read_easywand_profile
+from batbench.io.dltdv import read_marker_map as read_marker_map
+from batbench.io.dltdv import undistort_easywand as undistort_easywand
+from batbench.io.dltdv import write_dlt_coefficients as write_dlt_coefficients
+from batbench.io.dltdv import write_dltdv_points as write_dltdv_points
+from batbench.io.dltdv import write_dltdv_xyzpts as write_dltdv_xyzpts
+from batbench.io.dltdv import write_dltdv_xyzres as write_dltdv_xyzres

@@ -1,0 +1,617 @@
+"""DLTdv / easyWand files: DLT coefficients, camera profiles, digitised points, 3D results, and
+batbench marker maps.
+
+Formats: reference/formats.md §2.1–2.3. DLTdv 5–7 pixels have their origin at the lower left
+and the first pixel centre at 1; DLTdv8 at the upper left, 1-based (§2.9). The importers here
+convert points to OpenCV pixels **once**, and record the convention they assumed; DLT
+coefficients stay as in the file (convert them with
+:func:`batbench.cameras.dlt_change_convention` or :func:`batbench.cameras.dlt_to_camera`).
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from batbench.cameras import (
+    distort_normalized,
+    pixels_from_opencv,
+    pixels_to_opencv,
+    undistort_normalized,
+)
+from batbench.errors import CalibrationError, FormatError, InputError
+from batbench.io.calibration import atomic_write_text
+
+__all__ = [
+    "DltdvPoints",
+    "DltdvXyz",
+    "DltdvResiduals",
+    "EasyWandProfile",
+    "read_dlt_coefficients",
+    "write_dlt_coefficients",
+    "read_easywand_profile",
+    "undistort_easywand",
+    "distort_easywand",
+    "read_dltdv_points",
+    "write_dltdv_points",
+    "read_dltdv_xyz",
+    "read_dltdv_residuals",
+    "read_dltdv_offsets",
+    "write_dltdv_xyzpts",
+    "write_dltdv_xyzres",
+    "read_marker_map",
+]
+
+
+# --------------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError(f"{path}: {what} file not found") from None
+
+
+def _parse_table(path: Path, text: str, *, n_header: int) -> tuple[list[str], np.ndarray]:
+    """Header line(s) and a float table (NaN for 'NaN' and empty fields) of a CSV."""
+    lines = text.splitlines()
+    if len(lines) < n_header:
+        raise FormatError(f"{path}: empty file (expected a header line)")
+    header = [h.strip() for h in lines[0].split(",")] if n_header else []
+    body = [ln for ln in lines[n_header:] if ln.strip()]
+    n_col = len(header) if n_header else len(body[0].split(",")) if body else 0
+    if not body:
+        return header, np.empty((0, n_col))
+    try:
+        data = np.genfromtxt(io.StringIO("\n".join(body)), delimiter=",", dtype=float,
+                             ndmin=2, invalid_raise=True)
+    except ValueError as exc:
+        raise FormatError(f"{path}: rows do not all have the same number of columns ({exc})") \
+            from None
+    if data.shape[1] != n_col:
+        # a trailing comma on every line yields one extra empty column
+        if data.shape[1] == n_col + 1 and np.all(np.isnan(data[:, -1])):
+            data = data[:, :-1]
+        else:
+            raise FormatError(f"{path}: header has {n_col} columns but rows have "
+                              f"{data.shape[1]}")
+    return header, data
+
+
+def _fmt(x: float) -> str:
+    return "NaN" if not np.isfinite(x) else f"{x:.6f}"
+
+
+def _write_csv(path, header: Sequence[str], data: np.ndarray) -> None:
+    rows = [",".join(header)]
+    rows += [",".join(_fmt(v) for v in row) for row in np.asarray(data, dtype=float)]
+    atomic_write_text(path, "\n".join(rows) + "\n")
+
+
+# --------------------------------------------------------------------------------------------
+# DLT coefficients
+# --------------------------------------------------------------------------------------------
+
+
+def read_dlt_coefficients(path) -> np.ndarray:
+    """Read an 11 × C DLT coefficient CSV (no header; one column per camera).
+
+    Parameters
+    ----------
+    path : str or Path
+        e.g. easyWand's ``<name>_dltCoefs.csv`` or Argus' ``-dlt-coefficients.csv``.
+
+    Returns
+    -------
+    (C, 11) ndarray
+        One row per camera, in file-column order. The pixel convention is the one the
+        coefficients were fitted in (DLTdv 5–7 / easyWand: bottom-left, 1-based).
+
+    Raises
+    ------
+    CalibrationError
+        8 rows (a 2D DLT, unsupported), any other row count than 11, text or non-finite values.
+    """
+    path = Path(path)
+    text = _read_text(path, "DLT coefficient")
+    try:
+        rows = [[float(v) for v in ln.replace(";", ",").split(",") if v.strip() != ""]
+                for ln in text.splitlines() if ln.strip()]
+    except ValueError:
+        raise CalibrationError(f"{path}: DLT coefficients must be numbers only (11 rows x one "
+                               "column per camera, no header)") from None
+    widths = {len(r) for r in rows}
+    if len(widths) != 1:
+        raise CalibrationError(f"{path}: rows have different numbers of columns {sorted(widths)}")
+    c = np.array(rows, dtype=float)
+    if c.shape[0] == 8:
+        raise CalibrationError(f"{path}: 8 coefficient rows is a 2D (planar) DLT, which batbench "
+                               "does not support; use an 11-row 3D DLT calibration")
+    if c.shape[0] != 11:
+        raise CalibrationError(f"{path}: expected 11 coefficient rows (one column per camera); "
+                               f"got {c.shape[0]} rows x {c.shape[1]} columns")
+    if not np.all(np.isfinite(c)):
+        raise CalibrationError(f"{path}: non-finite DLT coefficient")
+    return c.T.copy()
+
+
+def write_dlt_coefficients(path, coefs) -> None:
+    """Write ``(C, 11)`` coefficients as the 11 × C CSV of DLTdv/easyWand (full precision)."""
+    c = np.asarray(coefs, dtype=float)
+    if c.ndim != 2 or c.shape[1] != 11:
+        raise CalibrationError(f"coefficients must have shape (C, 11); got {c.shape}")
+    text = "\n".join(",".join(repr(float(v)) for v in row) for row in c.T) + "\n"
+    atomic_write_text(path, text)
+
+
+# --------------------------------------------------------------------------------------------
+# easyWand camera profiles
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EasyWandProfile:
+    """One row of an easyWand/DLTdv camera profile: ``camIdx f W H cx cy AR r2 r4 t1 t2 r6``.
+
+    Attributes
+    ----------
+    camera_index : int
+        1-based camera number.
+    focal : float
+        Focal length, px.
+    width, height : int
+        Image size, px (files in the wild have typos here: check against the video).
+    cx, cy : float
+        Principal point, px, in the pixel convention of the digitised points.
+    aspect_ratio : float
+        Pixel aspect ratio ``fy / fx``; ``fy = focal * aspect_ratio``.
+    r2, r4, r6 : float
+        Radial coefficients (OpenCV ``k1``, ``k2``, ``k3``).
+    t1, t2 : float
+        Tangential coefficients (OpenCV ``p1``, ``p2``).
+    """
+
+    camera_index: int
+    focal: float
+    width: int
+    height: int
+    cx: float
+    cy: float
+    aspect_ratio: float
+    r2: float
+    r4: float
+    t1: float
+    t2: float
+    r6: float
+
+    @property
+    def K(self) -> np.ndarray:
+        """Intrinsic matrix ``(3, 3)`` in the profile's pixel convention."""
+        return np.array([[self.focal, 0.0, self.cx],
+                         [0.0, self.focal * self.aspect_ratio, self.cy],
+                         [0.0, 0.0, 1.0]])
+
+    @property
+    def dist(self) -> np.ndarray:
+        """Distortion in OpenCV order ``k1 k2 p1 p2 k3``, ``(5,)``."""
+        return np.array([self.r2, self.r4, self.t1, self.t2, self.r6])
+
+    @property
+    def has_distortion(self) -> bool:
+        """Whether any distortion coefficient is nonzero."""
+        return bool(np.any(self.dist))
+
+
+def read_easywand_profile(path) -> list[EasyWandProfile]:
+    """Read an easyWand/DLTdv camera profile (whitespace separated, 12 columns per row).
+
+    Returns
+    -------
+    list of EasyWandProfile
+        One per row, in file order.
+
+    Raises
+    ------
+    CalibrationError
+        A row without 12 numbers, or a non-positive focal length.
+    """
+    path = Path(path)
+    out = []
+    for lineno, line in enumerate(_read_text(path, "camera profile").splitlines(), start=1):
+        fields = line.replace(",", " ").split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        if len(fields) != 12:
+            raise CalibrationError(f"{path}, line {lineno}: a profile row has 12 columns "
+                                   f"(camIdx f W H cx cy AR r2 r4 t1 t2 r6); got {len(fields)}")
+        try:
+            v = [float(x) for x in fields]
+        except ValueError:
+            raise CalibrationError(f"{path}, line {lineno}: non-numeric profile value") from None
+        if not np.all(np.isfinite(v)) or v[1] <= 0 or v[6] <= 0:
+            raise CalibrationError(f"{path}, line {lineno}: focal length and aspect ratio must "
+                                   f"be positive finite numbers; got f={v[1]}, AR={v[6]}")
+        out.append(EasyWandProfile(int(v[0]), v[1], int(v[2]), int(v[3]), *v[4:]))
+    if not out:
+        raise CalibrationError(f"{path}: no profile rows")
+    return out
+
+
+def _profile_arrays(uv: np.ndarray, profile) -> tuple[np.ndarray, np.ndarray]:
+    """K ``(..., 3, 3)`` and dist ``(..., 8)`` broadcastable against ``uv (..., 2)``."""
+    if isinstance(profile, EasyWandProfile):
+        K = profile.K
+        d = np.pad(profile.dist, (0, 3))
+        return K, d
+    profiles = list(profile)
+    if uv.ndim < 3 or uv.shape[-3] != len(profiles):
+        raise InputError(f"with {len(profiles)} profiles uv must have shape (..., "
+                         f"{len(profiles)}, N, 2); got {uv.shape}")
+    K = np.stack([p.K for p in profiles])[:, None]
+    d = np.stack([np.pad(p.dist, (0, 3)) for p in profiles])[:, None]
+    return K, d
+
+
+def undistort_easywand(uv, profile) -> np.ndarray:
+    """Remove easyWand lens distortion from digitised pixels.
+
+    easyWand (and DLTdv8's undistortion transforms built from a profile) model distortion in
+    pixel space about the profile's principal point, normalised by its focal length, with the
+    Bouguet/OpenCV radial-tangential polynomial; the DLT coefficients then map world points to
+    *undistorted* pixels.
+
+    Parameters
+    ----------
+    uv : (..., 2) or (..., C, N, 2) array_like
+        Distorted pixels in the profile's convention (that of the digitised points, e.g.
+        DLTdv bottom-left 1-based) — apply this before any pixel-convention conversion.
+    profile : EasyWandProfile or sequence of C EasyWandProfile
+        One profile for all pixels, or one per camera (then ``uv`` has a camera axis at -3).
+
+    Returns
+    -------
+    ndarray, same shape as ``uv``
+        Undistorted pixels; NaN where the distortion cannot be inverted.
+    """
+    uv = np.asarray(uv, dtype=float)
+    K, d = _profile_arrays(uv, profile)
+    y = (uv[..., 1] - K[..., 1, 2]) / K[..., 1, 1]
+    x = (uv[..., 0] - K[..., 0, 2]) / K[..., 0, 0]
+    xy = undistort_normalized(np.stack([x, y], axis=-1), d)
+    return np.stack([xy[..., 0] * K[..., 0, 0] + K[..., 0, 2],
+                     xy[..., 1] * K[..., 1, 1] + K[..., 1, 2]], axis=-1)
+
+
+def distort_easywand(uv, profile) -> np.ndarray:
+    """Apply easyWand lens distortion to undistorted pixels (inverse of
+    :func:`undistort_easywand`, same parameters)."""
+    uv = np.asarray(uv, dtype=float)
+    K, d = _profile_arrays(uv, profile)
+    y = (uv[..., 1] - K[..., 1, 2]) / K[..., 1, 1]
+    x = (uv[..., 0] - K[..., 0, 2]) / K[..., 0, 0]
+    xy = distort_normalized(np.stack([x, y], axis=-1), d)
+    return np.stack([xy[..., 0] * K[..., 0, 0] + K[..., 0, 2],
+                     xy[..., 1] * K[..., 1, 1] + K[..., 1, 2]], axis=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# digitised points
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class DltdvPoints:
+    """Digitised 2D points read from a DLTdv ``xypts.csv``.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Point (landmark) names in file order (``pt1``, … or DLTdv8 point names).
+    uv : (frame, camera, point, 2) ndarray
+        OpenCV pixels (top-left origin, 0-based); NaN where not digitised. Row ``r`` of the
+        file is frame ``r`` (0-based here).
+    origin_assumed : str
+        The pixel origin the file was read as (``"bottom-left"`` or ``"top-left"``).
+    index_base_assumed : int
+        The first-pixel-centre coordinate the file was read as (1 for DLTdv).
+    image_height : (camera,) ndarray or None
+        Heights used for a bottom-left conversion (None for top-left files).
+    """
+
+    names: tuple[str, ...]
+    uv: np.ndarray
+    origin_assumed: str
+    index_base_assumed: int
+    image_height: np.ndarray | None
+
+    @property
+    def n_cameras(self) -> int:
+        """Number of cameras."""
+        return self.uv.shape[1]
+
+    def file_uv(self) -> np.ndarray:
+        """The points back in the file's convention, ``(frame, camera, point, 2)``.
+
+        That is the convention the lab's DLT coefficients were fitted in, for
+        :func:`batbench.cameras.dlt_triangulate` with the file's coefficients.
+        """
+        h = None if self.image_height is None else self.image_height[:, None]
+        return pixels_from_opencv(self.uv, image_height=h, origin=self.origin_assumed,
+                                  index_base=self.index_base_assumed)
+
+
+_XY_RE = re.compile(r"^(?P<name>.+)_cam(?P<cam>\d+)_(?P<axis>[XYUVxyuv])$")
+
+
+def read_dltdv_points(
+    path,
+    *,
+    n_cameras: int,
+    origin: str = "bottom-left",
+    index_base: int = 1,
+    image_height=None,
+) -> DltdvPoints:
+    """Read a DLTdv ``xypts.csv`` and convert its pixels to OpenCV pixels.
+
+    Parameters
+    ----------
+    path : str or Path
+    n_cameras : int, keyword-only
+        Number of cameras (the file does not say; take it from the calibration).
+    origin : {"bottom-left", "top-left"}, keyword-only
+        Pixel origin of the file: DLTdv 5–7 bottom-left (default), DLTdv8 top-left.
+    index_base : {1, 0}, keyword-only
+        Coordinate of the first pixel centre (DLTdv: 1, MATLAB).
+    image_height : int or sequence of int, keyword-only
+        Image height(s) in px, one per camera or one for all; needed for bottom-left files.
+
+    Returns
+    -------
+    DltdvPoints
+
+    Raises
+    ------
+    FormatError
+        When the column count does not fit ``n_cameras`` (saying both), or the header does not
+        follow ``{name}_cam{j}_X/_Y`` (≤ 8.3) or ``{name}_cam{j}_U/_V`` (8.4) in point-major,
+        camera-minor order.
+    InputError
+        A bottom-left file without ``image_height``.
+    """
+    path = Path(path)
+    if n_cameras < 1:
+        raise InputError(f"n_cameras must be positive; got {n_cameras}")
+    header, data = _parse_table(path, _read_text(path, "DLTdv points"), n_header=1)
+    per_point = 2 * n_cameras
+    if len(header) == 0 or len(header) % per_point:
+        raise FormatError(
+            f"{path}: {len(header)} columns do not fit {n_cameras} camera(s) "
+            f"(expected a multiple of 2 x {n_cameras} = {per_point}: u and v per camera per "
+            "point); check n_cameras against the calibration"
+        )
+    n_points = len(header) // per_point
+    names = []
+    for p in range(n_points):
+        block = header[p * per_point:(p + 1) * per_point]
+        name = block[0][:-7] if len(block[0]) > 7 else block[0]
+        for j, col in enumerate(block):
+            m = _XY_RE.match(col)
+            want_cam = j // 2 + 1
+            want_axis = ("XU" if j % 2 == 0 else "YV")
+            if (m is None or m["name"] != name or int(m["cam"]) != want_cam
+                    or m["axis"].upper() not in want_axis):
+                raise FormatError(
+                    f"{path}: column {p * per_point + j + 1} is {col!r}; expected "
+                    f"'{name}_cam{want_cam}_{want_axis[0]}' (or _{want_axis[1]}) — DLTdv "
+                    "columns are point-major, camera-minor, u then v"
+                )
+        names.append(name)
+    if len(set(names)) != len(names):
+        raise FormatError(f"{path}: repeated point names {names}")
+    raw = data.reshape(data.shape[0], n_points, n_cameras, 2).transpose(0, 2, 1, 3)
+    heights = None
+    if origin == "bottom-left":
+        if image_height is None:
+            raise InputError(
+                f"{path}: converting bottom-left (DLTdv 5-7) pixels to OpenCV needs "
+                "image_height (per camera); pass origin='top-left' for DLTdv8 files"
+            )
+        heights = np.broadcast_to(np.asarray(image_height, dtype=float), (n_cameras,)).copy()
+    uv = pixels_to_opencv(raw, image_height=None if heights is None else heights[:, None],
+                          origin=origin, index_base=index_base)
+    return DltdvPoints(tuple(names), uv, origin, index_base, heights)
+
+
+def write_dltdv_points(
+    path,
+    names: Sequence[str],
+    uv,
+    *,
+    origin: str = "top-left",
+    index_base: int = 1,
+    image_height=None,
+    axis_labels: str = "UV",
+) -> None:
+    """Write OpenCV pixels ``uv (frame, camera, point, 2)`` as a DLTdv ``xypts.csv``.
+
+    ``origin``/``index_base`` give the convention to write (DLTdv8: top-left, 1-based, the
+    default); ``axis_labels`` ``"UV"`` (DLTdv 8.4) or ``"XY"`` (≤ 8.3). ``%.6f``, ``NaN``.
+    """
+    uv = np.asarray(uv, dtype=float)
+    if uv.ndim != 4 or uv.shape[-1] != 2 or uv.shape[2] != len(names):
+        raise InputError(f"uv must have shape (frame, camera, {len(names)}, 2); got {uv.shape}")
+    if axis_labels not in ("UV", "XY"):
+        raise InputError(f"axis_labels must be 'UV' or 'XY'; got {axis_labels!r}")
+    n_cam = uv.shape[1]
+    h = None
+    if image_height is not None:
+        h = np.broadcast_to(np.asarray(image_height, dtype=float), (n_cam,))[:, None]
+    out = pixels_from_opencv(uv, image_height=h, origin=origin, index_base=index_base)
+    header = [f"{n}_cam{j + 1}_{a}" for n in names for j in range(n_cam) for a in axis_labels]
+    _write_csv(path, header, out.transpose(0, 2, 1, 3).reshape(uv.shape[0], -1))
+
+
+# --------------------------------------------------------------------------------------------
+# 3D results
+# --------------------------------------------------------------------------------------------
+
+
+class DltdvXyz(NamedTuple):
+    """Points of a DLTdv ``xyzpts.csv`` (or ``xyzCI.csv``, ``xyzFilt.csv``).
+
+    ``names`` in file order; ``xyz (frame, point, 3)``, metres for easyWand calibrations
+    (for ``xyzCI`` the 95 % half-widths); NaN missing.
+    """
+
+    names: tuple[str, ...]
+    xyz: np.ndarray
+
+
+class DltdvResiduals(NamedTuple):
+    """A DLTdv ``xyzres.csv``: ``names`` and ``residual (frame, point)`` px (``dltres``)."""
+
+    names: tuple[str, ...]
+    residual: np.ndarray
+
+
+_XYZ_RE = re.compile(r"^(?P<name>.+?)(?:filt)?_(?P<axis>[XYZxyz])(?:\+-CI)?$")
+
+
+def read_dltdv_xyz(path) -> DltdvXyz:
+    """Read a DLTdv ``xyzpts.csv`` (``{name}_X,_Y,_Z``), ``xyzCI.csv`` (``{name}_X+-CI`` …) or
+    ``xyzFilt.csv`` (``{name}filt_X`` …).
+
+    Returns
+    -------
+    DltdvXyz
+        ``names`` and ``xyz (frame, point, 3)``.
+
+    Raises
+    ------
+    FormatError
+        When the header is not X, Y, Z triplets of one name each.
+    """
+    path = Path(path)
+    header, data = _parse_table(path, _read_text(path, "DLTdv 3D"), n_header=1)
+    if len(header) == 0 or len(header) % 3:
+        raise FormatError(f"{path}: {len(header)} columns are not X, Y, Z triplets")
+    names = []
+    for p in range(len(header) // 3):
+        cols = header[3 * p:3 * p + 3]
+        ms = [_XYZ_RE.match(c) for c in cols]
+        if (any(m is None for m in ms) or [m["axis"].upper() for m in ms] != ["X", "Y", "Z"]
+                or len({m["name"] for m in ms}) != 1):
+            raise FormatError(f"{path}: columns {cols} are not '{{name}}_X, _Y, _Z'")
+        names.append(ms[0]["name"])
+    xyz = data.reshape(data.shape[0], len(names), 3)
+    return DltdvXyz(tuple(names), xyz)
+
+
+def read_dltdv_residuals(path) -> DltdvResiduals:
+    """Read a DLTdv ``xyzres.csv`` (``{name}_dltres``; bare names, as Argus writes, too)."""
+    path = Path(path)
+    header, data = _parse_table(path, _read_text(path, "DLTdv residual"), n_header=1)
+    names = tuple(h[:-7] if h.endswith("_dltres") else h for h in header)
+    return DltdvResiduals(names, data)
+
+
+def read_dltdv_offsets(path) -> np.ndarray:
+    """Read a DLTdv ``offsets.csv`` (``cam{j}_offset``): ``(frame, camera)`` frame offsets.
+
+    Offsets may be fractional (DLTdv interpolates sub-frame). batbench's importers assume
+    zero offsets; check with this before triangulating.
+    """
+    path = Path(path)
+    header, data = _parse_table(path, _read_text(path, "DLTdv offsets"), n_header=1)
+    for j, h in enumerate(header):
+        if h.lower() not in (f"cam{j + 1}_offset", f"camera_{j + 1}"):
+            raise FormatError(f"{path}: column {j + 1} is {h!r}; expected 'cam{j + 1}_offset'")
+    return data
+
+
+def write_dltdv_xyzpts(path, names: Sequence[str], xyz) -> None:
+    """Write ``xyz (frame, point, 3)`` as a DLTdv ``xyzpts.csv`` (``%.6f``, ``NaN``)."""
+    xyz = np.asarray(xyz, dtype=float)
+    if xyz.ndim != 3 or xyz.shape[1:] != (len(names), 3):
+        raise InputError(f"xyz must have shape (frame, {len(names)}, 3); got {xyz.shape}")
+    header = [f"{n}_{a}" for n in names for a in "XYZ"]
+    _write_csv(path, header, xyz.reshape(xyz.shape[0], -1))
+
+
+def write_dltdv_xyzres(path, names: Sequence[str], residual) -> None:
+    """Write ``residual (frame, point)`` px as a DLTdv ``xyzres.csv`` (``{name}_dltres``)."""
+    residual = np.asarray(residual, dtype=float)
+    if residual.ndim != 2 or residual.shape[1] != len(names):
+        raise InputError(f"residual must have shape (frame, {len(names)}); got {residual.shape}")
+    _write_csv(path, [f"{n}_dltres" for n in names], residual)
+
+
+# --------------------------------------------------------------------------------------------
+# marker maps
+# --------------------------------------------------------------------------------------------
+
+
+def read_marker_map(
+    path,
+    *,
+    valid_markers: Sequence[str] | None = None,
+    point_names: Sequence[str] | None = None,
+) -> dict[str, str]:
+    """Read a marker map: TOML ``[markers]`` with ``pt1 = "left_d3_tip"`` lines.
+
+    Parameters
+    ----------
+    path : str or Path
+    valid_markers : sequence of str, keyword-only
+        The model's marker names; when given, values outside it raise.
+    point_names : sequence of str, keyword-only
+        The points file's landmark names; when given, keys outside it raise.
+
+    Returns
+    -------
+    dict
+        Landmark name → model marker name, in file order.
+
+    Raises
+    ------
+    FormatError
+        Not TOML, no ``[markers]`` table, non-string values, two landmarks mapped to one marker,
+        or unknown names (all of them listed, with the valid ones).
+    """
+    path = Path(path)
+    try:
+        doc = tomllib.loads(_read_text(path, "marker map"))
+    except tomllib.TOMLDecodeError as exc:
+        raise FormatError(f"{path}: not valid TOML ({exc})") from None
+    table = doc.get("markers")
+    if not isinstance(table, dict):
+        raise FormatError(f'{path}: no [markers] table (expected lines like pt1 = "left_d3_tip")')
+    bad = {k: v for k, v in table.items() if not isinstance(v, str)}
+    if bad:
+        raise FormatError(f"{path}: marker names must be strings; got {bad}")
+    seen: dict[str, str] = {}
+    for k, v in table.items():
+        if v in seen:
+            raise FormatError(f"{path}: landmarks {seen[v]!r} and {k!r} both map to marker {v!r}")
+        seen[v] = k
+    if valid_markers is not None:
+        unknown = [v for v in table.values() if v not in set(valid_markers)]
+        if unknown:
+            raise FormatError(f"{path}: unknown marker name(s) {unknown}; valid markers are "
+                              f"{list(valid_markers)}")
+    if point_names is not None:
+        unknown = [k for k in table if k not in set(point_names)]
+        if unknown:
+            raise FormatError(f"{path}: landmark(s) {unknown} are not in the points file, "
+                              f"which has {list(point_names)}")
+    return dict(table)
