@@ -262,7 +262,21 @@ def _profile_arrays(uv: np.ndarray, profile) -> tuple[np.ndarray, np.ndarray]:
     return K, d
 
 
-def undistort_easywand(uv, profile) -> np.ndarray:
+def _fixed_point_undistort(xy_d: np.ndarray, d8: np.ndarray, n_iter: int) -> np.ndarray:
+    """Bouguet's ``comp_distortion_oulu`` fixed point (as MATLAB toolboxes run it), n_iter times."""
+    k1, k2, p1, p2, k3 = (d8[..., i] for i in range(5))
+    xd, yd = xy_d[..., 0], xy_d[..., 1]
+    x, y = xd.copy(), yd.copy()
+    for _ in range(n_iter):
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x, y = (xd - dx) / radial, (yd - dy) / radial
+    return np.stack([x, y], axis=-1)
+
+
+def undistort_easywand(uv, profile, *, n_iter: int | None = None) -> np.ndarray:
     """Remove easyWand lens distortion from digitised pixels.
 
     easyWand (and DLTdv8's undistortion transforms built from a profile) model distortion in
@@ -278,16 +292,32 @@ def undistort_easywand(uv, profile) -> np.ndarray:
     profile : EasyWandProfile or sequence of C EasyWandProfile
         One profile for all pixels, or one per camera (then ``uv`` has a camera axis at -3).
 
+    n_iter : int, keyword-only
+        ``None`` (default) inverts the distortion to machine precision (Newton). An integer
+        runs that many iterations of the Bouguet fixed point instead, as MATLAB
+        undistortion transforms do (easyWand's ``camud`` data records ``n_iter``, e.g. 3);
+        on the cave-bat wand the two differ by < 0.01 px in median DLT residual.
+
     Returns
     -------
     ndarray, same shape as ``uv``
         Undistorted pixels; NaN where the distortion cannot be inverted.
+
+    Notes
+    -----
+    Checked on real data (tests/test_realdata_triangulation.py): undistorting the 2018-07-28
+    cave-bat wand points with their profile brings the median DLTdv residual with that night's
+    easyWand DLT from 1.15 px to 0.36 px (easyWand reports 0.34–0.41 px), while applying the
+    polynomial the other way round makes it 2.1 px.
     """
     uv = np.asarray(uv, dtype=float)
     K, d = _profile_arrays(uv, profile)
     y = (uv[..., 1] - K[..., 1, 2]) / K[..., 1, 1]
     x = (uv[..., 0] - K[..., 0, 2]) / K[..., 0, 0]
-    xy = undistort_normalized(np.stack([x, y], axis=-1), d)
+    if n_iter is None:
+        xy = undistort_normalized(np.stack([x, y], axis=-1), d)
+    else:
+        xy = _fixed_point_undistort(np.stack([x, y], axis=-1), d, int(n_iter))
     return np.stack([xy[..., 0] * K[..., 0, 0] + K[..., 0, 2],
                      xy[..., 1] * K[..., 1, 1] + K[..., 1, 2]], axis=-1)
 
