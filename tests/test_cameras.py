@@ -315,3 +315,18 @@ def test_dlt_errors():
     on_plane = Camera.look_at("p", (640, 480), 500.0, (0, -2, 0), (0, 0, 0)).replace(t=[0, 0, 0])
     with pytest.raises(CalibrationError, match="focal plane"):
         camera_to_dlt(on_plane)
+
+
+def test_pickle_keeps_cameras_frozen_and_equal():
+    import pickle
+
+    rng = np.random.default_rng(11)
+    rig = random_rig(rng, 2)
+    cam = Camera.from_rodrigues("r", SIZE, rig[0].K, rig[0].dist, [0.1, 0.2, 0.3], [0, 0, 1.0])
+    rig = CameraRig([*rig, cam])
+    back = pickle.loads(pickle.dumps(rig))
+    assert back.names == rig.names
+    assert not back[0].K.flags.writeable
+    np.testing.assert_array_equal(back[2].rvec, [0.1, 0.2, 0.3])
+    xyz = points_in_view(rng, 5)
+    np.testing.assert_array_equal(back.project(xyz), rig.project(xyz))

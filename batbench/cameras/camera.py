@@ -422,9 +422,22 @@ class Camera:
             object.__setattr__(cam, "_rvec_given", given)
         return cam
 
+    def __reduce__(self):
+        # rebuild through the constructor so that unpickled arrays are validated and read-only
+        return (_rebuild_camera, (self.name, self.size, np.array(self.K), np.array(self.dist),
+                                  np.array(self.R), np.array(self.t),
+                                  self.__dict__.get("_rvec_given")))
+
     def __repr__(self) -> str:
         return (f"Camera(name={self.name!r}, size={self.size}, f=({self.K[0, 0]:.6g}, "
                 f"{self.K[1, 1]:.6g}), center={np.round(self.center, 6).tolist()})")
+
+
+def _rebuild_camera(name, size, K, dist, R, t, rvec_given) -> Camera:
+    cam = Camera(name, size, K, dist, R, t)
+    if rvec_given is not None:
+        object.__setattr__(cam, "_rvec_given", _readonly(rvec_given))
+    return cam
 
 
 # --------------------------------------------------------------------------------------------
@@ -495,6 +508,9 @@ class CameraRig:
 
     def __repr__(self) -> str:
         return f"CameraRig({list(self.names)})"
+
+    def __reduce__(self):
+        return (CameraRig, (self.cameras,))
 
     # ---- stacked parameters (cached) ---------------------------------------------------
 
