@@ -1,0 +1,400 @@
+"""Render synthetic high-speed camera frames of an articulated model, and the truth of visibility.
+
+For every camera the mesh (body ellipsoid, wing and tail membranes) is rasterised into a
+**depth buffer** and a **triangle-id buffer** (numpy z-buffer; depth is interpolated as ``1/z``,
+exact for pinhole cameras, and the projected vertices include the lens distortion, edges being
+straight between them). The 8-bit image is built from these buffers:
+
+* background: a dark backdrop at the black level (0 DN);
+* surfaces: flat (per-triangle) Lambertian-ish shading, ``albedo * (ambient + (1 - ambient) *
+  (|n.l| + |n.v|) / 2)`` with ``l`` a fixed light from above and ``v`` the viewing direction
+  (a light near the lens, as in infrared high-speed filming); the body is brighter than the
+  semi-dark membranes;
+* markers: Gaussian dots (``sigma`` about 1.2 px) centred exactly on the projected marker, added
+  on top of the surface, **only for visible markers**;
+* sensor noise: ``N(0, read_noise^2 + signal / gain)`` DN, i.e. read noise plus shot noise that
+  grows with brightness, rounded and clipped to [0, 255]. With the default read noise of
+  0.2 DN most of the dark background reads exactly 0 (about 0.6% of its pixels read 1), which
+  keeps lossless video small; the bat itself carries a few DN of noise.
+
+Visibility is decided on the buffers, and is the truth the rest of batbench is measured
+against: a marker is visible in a camera when it is in front of it, its projection falls in the
+image, and at its pixel (the pixel containing its projection) the surface is either absent, one
+of the triangles the marker is a vertex of (a joint marker sits on the membranes it spans), or
+no nearer than the marker itself minus :attr:`RenderConfig.depth_tolerance`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from batbench.errors import InputError
+
+__all__ = [
+    "RenderConfig",
+    "View",
+    "RenderedFrame",
+    "rasterize",
+    "render_view",
+    "render_frame",
+    "render_frames",
+]
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """How frames look (frozen).
+
+    Attributes
+    ----------
+    body_albedo, membrane_albedo, tail_albedo : float
+        Surface brightness at full illumination, DN.
+    ambient : float
+        Fraction of the albedo seen whatever the surface orientation.
+    light : (3,) tuple of float
+        Direction *towards* the light, world frame (normalised internally).
+    marker_amplitude : float
+        Peak brightness a marker adds to the surface under it, DN.
+    marker_sigma : float
+        Standard deviation of the Gaussian marker dot, px.
+    read_noise : float
+        Sensor read noise, DN (8-bit units).
+    gain : float
+        Photo-electrons per DN; shot-noise variance is ``signal / gain`` DN^2. ``inf`` turns shot
+        noise off.
+    noise : bool
+        Add sensor noise (``False`` gives the noise-free image, for tests).
+    markers : bool
+        Draw the markers.
+    depth_tolerance : float
+        Metres: a surface must be nearer than the marker by more than this to hide it.
+    """
+
+    body_albedo: float = 115.0
+    membrane_albedo: float = 60.0
+    tail_albedo: float = 52.0
+    ambient: float = 0.35
+    light: tuple[float, float, float] = (0.3, 0.2, 1.0)
+    marker_amplitude: float = 135.0
+    marker_sigma: float = 1.2
+    read_noise: float = 0.2
+    gain: float = 6.0
+    noise: bool = True
+    markers: bool = True
+    depth_tolerance: float = 1e-3
+
+
+@dataclass(frozen=True)
+class View:
+    """One camera's rendering of one pose.
+
+    Attributes
+    ----------
+    image : (H, W) uint8 ndarray
+    visible : (M,) bool ndarray
+        Marker visibility decided on the depth buffer.
+    uv : (M, 2) ndarray
+        Projected marker positions, OpenCV pixels (distortion applied).
+    depth : (H, W) float32 ndarray
+        Camera-frame depth of the nearest surface, metres; ``inf`` where there is none.
+    triangle : (H, W) int32 ndarray
+        Index of the nearest triangle, -1 where there is none.
+    """
+
+    image: np.ndarray
+    visible: np.ndarray
+    uv: np.ndarray
+    depth: np.ndarray
+    triangle: np.ndarray
+
+
+@dataclass(frozen=True)
+class RenderedFrame:
+    """Every camera's rendering of one pose.
+
+    Attributes
+    ----------
+    images : (C, H, W) uint8 ndarray
+        (Cameras of one rig may differ in size only if rendered one by one: this stacks them.)
+    visible : (C, M) bool ndarray
+    uv : (C, M, 2) ndarray
+        Projected markers, OpenCV pixels.
+    """
+
+    images: np.ndarray
+    visible: np.ndarray
+    uv: np.ndarray
+
+
+def rasterize(uv, depth, size, *, chunk: int = 2_000_000):
+    """Z-buffer rasterisation of triangles given by their projected corners.
+
+    Parameters
+    ----------
+    uv : (T, 3, 2) array_like
+        Corner pixels (OpenCV convention: pixel centres at integers).
+    depth : (T, 3) array_like
+        Camera-frame depth of the corners, metres; triangles with a corner at depth <= 0 or a
+        non-finite corner are skipped.
+    size : (int, int)
+        Image (width, height).
+    chunk : int, keyword-only
+        Maximum number of candidate pixels processed at once (memory bound).
+
+    Returns
+    -------
+    depth_buffer : (H, W) float32 ndarray
+        Depth of the nearest triangle at each pixel centre, metres (``inf``: none). Interpolated
+        as ``1/z`` linearly in the image, exact for undistorted pinhole projection.
+    triangle_buffer : (H, W) int32 ndarray
+        Index of that triangle, -1 where none covers the pixel centre.
+    """
+    w, h = int(size[0]), int(size[1])
+    uv = np.asarray(uv, dtype=float)
+    depth = np.asarray(depth, dtype=float)
+    inv = np.full(w * h, 0.0)
+    tri_buf = np.full(w * h, -1, dtype=np.int32)
+    ok = np.all(np.isfinite(uv), axis=(1, 2)) & np.all(depth > 0, axis=1)
+    ok &= np.all(np.isfinite(depth), axis=1)
+    a, b, c = uv[:, 0], uv[:, 1], uv[:, 2]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    ok &= np.abs(area) > 1e-12
+    u0 = np.clip(np.ceil(np.nanmin(uv[..., 0], axis=1, initial=np.inf, where=ok[:, None])), 0, w)
+    u1 = np.clip(np.floor(np.nanmax(uv[..., 0], axis=1, initial=-np.inf, where=ok[:, None])),
+                 -1, w - 1)
+    v0 = np.clip(np.ceil(np.nanmin(uv[..., 1], axis=1, initial=np.inf, where=ok[:, None])), 0, h)
+    v1 = np.clip(np.floor(np.nanmax(uv[..., 1], axis=1, initial=-np.inf, where=ok[:, None])),
+                 -1, h - 1)
+    bw = np.where(ok, u1 - u0 + 1, 0).clip(min=0).astype(np.int64)
+    bh = np.where(ok, v1 - v0 + 1, 0).clip(min=0).astype(np.int64)
+    count = bw * bh
+    index = np.flatnonzero(count)
+    if not index.size:
+        return np.full((h, w), np.inf, np.float32), tri_buf.reshape(h, w)
+    # barycentric weights and 1/z as affine functions of (u, v): coefficient arrays (T, 3)
+    safe = np.where(ok, area, 1.0)
+    corners = (a, b, c)
+    coef = np.empty((len(uv), 3, 3))                    # [triangle, corner, (cu, cv, c0)]
+    for k in range(3):
+        p, q = corners[(k + 1) % 3], corners[(k + 2) % 3]
+        coef[:, k, 0] = (p[:, 1] - q[:, 1]) / safe
+        coef[:, k, 1] = (q[:, 0] - p[:, 0]) / safe
+        coef[:, k, 2] = (p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]) / safe
+    inv_depth = np.where(ok[:, None], 1.0 / np.where(ok[:, None], depth, 1.0), 0.0)
+    zcoef = np.einsum("tkj,tk->tj", coef, inv_depth)     # (T, 3)
+    eps = -1e-9
+    kept_pix, kept_inv, kept_tri = [], [], []
+    bounds = np.cumsum(count[index])
+    start = 0
+    while start < index.size:
+        base = bounds[start - 1] if start else 0
+        stop = int(np.searchsorted(bounds, base + chunk, side="right"))
+        stop = max(stop, start + 1)
+        sel = index[start:stop]
+        n = count[sel]
+        t = np.repeat(sel, n)
+        offsets = np.repeat(np.cumsum(n) - n, n)
+        local = np.arange(t.size) - offsets
+        bw_t = bw[t]
+        u = u0[t] + local % bw_t
+        v = v0[t] + local // bw_t
+        cf = coef[t]
+        inside = np.ones(t.size, dtype=bool)
+        for k in range(3):
+            inside &= cf[:, k, 0] * u + cf[:, k, 1] * v + cf[:, k, 2] >= eps
+        t, u, v = t[inside], u[inside], v[inside]
+        zc = zcoef[t]
+        iz = zc[:, 0] * u + zc[:, 1] * v + zc[:, 2]
+        pix = v.astype(np.int64) * w + u.astype(np.int64)
+        np.maximum.at(inv, pix, iz)
+        kept_pix.append(pix)
+        kept_inv.append(iz)
+        kept_tri.append(t)
+        start = stop
+    pix = np.concatenate(kept_pix)
+    iz = np.concatenate(kept_inv)
+    tri = np.concatenate(kept_tri)
+    win = iz >= inv[pix]
+    tri_buf[pix[win]] = tri[win]
+    with np.errstate(divide="ignore"):
+        depth_buf = np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.inf)
+    return depth_buf.astype(np.float32).reshape(h, w), tri_buf.reshape(h, w)
+
+
+def _triangle_shade(vertices, triangles, part, center, config: RenderConfig):
+    """Flat shading ``(T,)`` DN of each triangle seen from a camera at ``center (3,)``."""
+    v0, v1, v2 = (vertices[triangles[:, k]] for k in range(3))
+    normal = np.cross(v1 - v0, v2 - v0)
+    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-18)
+    light = np.asarray(config.light, dtype=float)
+    light = light / np.linalg.norm(light)
+    view = center - (v0 + v1 + v2) / 3
+    view /= np.maximum(np.linalg.norm(view, axis=-1, keepdims=True), 1e-18)
+    lambert = 0.5 * (np.abs(normal @ light) + np.abs(np.einsum("tk,tk->t", normal, view)))
+    albedo = np.array([config.body_albedo, config.membrane_albedo, config.tail_albedo])[part]
+    return albedo * (config.ambient + (1 - config.ambient) * lambert)
+
+
+def _add_markers(signal, uv, amplitude, sigma):
+    """Add Gaussian dots at sub-pixel ``uv (M, 2)`` to the float image ``signal`` in place."""
+    if not len(uv):
+        return
+    h, w = signal.shape
+    r = int(np.ceil(3.5 * sigma))
+    off = np.arange(-r, r + 1)
+    du, dv = np.meshgrid(off, off)
+    base = np.round(uv).astype(np.int64)
+    pu = base[:, 0, None] + du.ravel()                 # (M, P)
+    pv = base[:, 1, None] + dv.ravel()
+    value = amplitude * np.exp(-((pu - uv[:, 0, None]) ** 2 + (pv - uv[:, 1, None]) ** 2)
+                               / (2 * sigma * sigma))
+    inside = (pu >= 0) & (pu < w) & (pv >= 0) & (pv < h)
+    np.add.at(signal.reshape(-1), (pv * w + pu)[inside], value[inside])
+
+
+def _noisy_uint8(signal, rng, config: RenderConfig, region):
+    """Sensor model: read + shot noise, rounded, clipped to [0, 255] (see module docstring).
+
+    ``region`` is the (v0, v1, u0, u1) box that holds every non-zero signal pixel; outside it the
+    signal is 0 and the exact clipped-Gaussian distribution of the read noise is drawn sparsely.
+    """
+    h, w = signal.shape
+    out = np.zeros((h, w), dtype=np.uint8)
+    if not config.noise:
+        np.copyto(out, np.clip(np.rint(signal), 0, 255).astype(np.uint8))
+        return out
+    read = float(config.read_noise)
+    # dark pixels: value k >= 1 with probability P(k - 0.5 <= n < k + 0.5), n ~ N(0, read^2)
+    if read > 0:
+        from scipy.special import ndtr
+
+        levels = np.arange(1, 8)
+        p_at_least = ndtr(-(levels - 0.5) / read)
+        n_pix = h * w
+        count = rng.binomial(n_pix, p_at_least[0])
+        where = rng.integers(0, n_pix, size=count)
+        # given >= 1, the level: successive conditional probabilities
+        cond = p_at_least[1:] / p_at_least[:-1]
+        value = np.ones(count, dtype=np.uint8)
+        for c in cond:
+            more = rng.random(count) < c
+            if not more.any():
+                break
+            value += more
+        out.reshape(-1)[where] = value
+    v0, v1, u0, u1 = region
+    if v1 > v0 and u1 > u0:
+        s = signal[v0:v1, u0:u1]
+        var = read * read + (s / config.gain if np.isfinite(config.gain) else 0.0)
+        noisy = s + rng.standard_normal(s.shape, dtype=np.float32) * np.sqrt(var)
+        out[v0:v1, u0:u1] = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    return out
+
+
+def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camera, *,
+                config: RenderConfig | None = None, rng=None) -> View:
+    """Render one camera's view of one posed mesh.
+
+    Parameters
+    ----------
+    mesh_vertices : (V, 3) array_like
+        World vertices, metres.
+    triangles : (T, 3) int array_like
+    part : (T,) int array_like
+        0 body, 1 wing membrane, 2 tail membrane (selects the albedo).
+    marker_xyz : (M, 3) array_like
+        World marker positions, metres.
+    marker_vertex : (M,) int array_like
+        Mesh vertex of each marker, -1 for none (body-surface markers).
+    camera : Camera
+    config : RenderConfig, keyword-only
+    rng : numpy.random.Generator or int, keyword-only
+        Noise source (required when ``config.noise``; ``None`` draws a fresh seed).
+
+    Returns
+    -------
+    View
+    """
+    config = RenderConfig() if config is None else config
+    rng = np.random.default_rng(rng)
+    vertices = np.asarray(mesh_vertices, dtype=float)
+    triangles = np.asarray(triangles, dtype=int)
+    marker_xyz = np.asarray(marker_xyz, dtype=float)
+    marker_vertex = np.asarray(marker_vertex, dtype=int)
+    w, h = camera.size
+    vert_uv = camera.project(vertices)
+    vert_depth = camera.depth(vertices)
+    depth_buf, tri_buf = rasterize(vert_uv[triangles], vert_depth[triangles], camera.size)
+
+    # ---- visibility on the buffers
+    uv = camera.project(marker_xyz)
+    z = camera.depth(marker_xyz)
+    with np.errstate(invalid="ignore"):
+        in_image = ((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5)
+                    & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5) & (z > 0))
+    pu = np.clip(np.where(in_image, np.rint(uv[:, 0]), 0), 0, w - 1).astype(np.int64)
+    pv = np.clip(np.where(in_image, np.rint(uv[:, 1]), 0), 0, h - 1).astype(np.int64)
+    surface = tri_buf[pv, pu]
+    own = (surface >= 0) & (triangles[np.maximum(surface, 0)] == marker_vertex[:, None]).any(-1)
+    unobstructed = (surface < 0) | own | (z <= depth_buf[pv, pu] + config.depth_tolerance)
+    visible = in_image & unobstructed
+
+    # ---- image
+    shade = _triangle_shade(vertices, triangles, np.asarray(part), camera.center, config)
+    covered = tri_buf >= 0
+    signal = np.zeros((h, w), dtype=np.float32)
+    signal[covered] = shade[tri_buf[covered]]
+    if config.markers:
+        _add_markers(signal, uv[visible], config.marker_amplitude, config.marker_sigma)
+    rows = np.flatnonzero(signal.any(axis=1))
+    cols = np.flatnonzero(signal.any(axis=0))
+    region = ((rows[0], rows[-1] + 1, cols[0], cols[-1] + 1) if rows.size else (0, 0, 0, 0))
+    image = _noisy_uint8(signal, rng, config, region)
+    return View(image=image, visible=visible, uv=uv, depth=depth_buf, triangle=tri_buf)
+
+
+def render_frame(model, q, rig, *, config: RenderConfig | None = None, rng=None,
+                 lengths=None) -> RenderedFrame:
+    """Render one pose ``q (n_q,)`` of ``model`` in every camera of ``rig``.
+
+    Returns
+    -------
+    RenderedFrame
+        ``images (C, H, W)`` uint8 (every camera must have the same size), ``visible (C, M)``
+        and ``uv (C, M, 2)``.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.shape != (model.n_q,):
+        raise InputError(f"render_frame takes one pose of shape ({model.n_q},); got {q.shape}")
+    sizes = {tuple(c.size) for c in rig}
+    if len(sizes) != 1:
+        raise InputError(f"render_frame stacks the cameras' images: they must share one size; "
+                         f"got {sorted(sizes)} (render them one by one with render_view)")
+    rng = np.random.default_rng(rng)
+    mesh = model.mesh(q, lengths=lengths)
+    markers = model.marker_positions(q, lengths=lengths)
+    views = [render_view(mesh.vertices, mesh.triangles, mesh.part, markers, mesh.marker_vertex,
+                         cam, config=config, rng=rng) for cam in rig]
+    return RenderedFrame(images=np.stack([v.image for v in views]),
+                         visible=np.stack([v.visible for v in views]),
+                         uv=np.stack([v.uv for v in views]))
+
+
+def render_frames(model, q, rig, *, config: RenderConfig | None = None, rng=None, lengths=None):
+    """Render poses ``q (F, n_q)`` one frame at a time (a generator of :class:`RenderedFrame`).
+
+    Frames are produced lazily so a long sequence never sits in memory; the noise of frame
+    ``f`` comes from its own generator spawned from ``rng``, so any frame can be re-rendered
+    alone (``render_frame(model, q[f], rig, rng=frame_generators(rng, F)[f])``).
+    """
+    q = np.asarray(q, dtype=float)
+    for f, gen in enumerate(frame_generators(rng, len(q))):
+        yield render_frame(model, q[f], rig, config=config, rng=gen, lengths=lengths)
+
+
+def frame_generators(rng, n_frames: int) -> list[np.random.Generator]:
+    """One independent generator per frame, spawned from ``rng`` (Generator, seed or None)."""
+    root = np.random.default_rng(rng)
+    return list(root.spawn(int(n_frames)))
