@@ -33,3 +33,35 @@ class ModelError(InputError):
 
 class NumericalError(BatbenchError, RuntimeError):
     """A numerical step that failed; never silently repaired."""
+
+
+class FactorizationError(NumericalError):
+    """A matrix factorisation (QR, Cholesky update or downdate) that failed.
+
+    Raised instead of repairing the matrix (no jitter, no clipping): the covariance it would have
+    produced is singular, indefinite or not finite.
+
+    Parameters
+    ----------
+    message : str
+        What failed and what to do about it.
+    step : str
+        The filter step that failed, e.g. ``"update: innovation factor"``.
+    condition_estimate : float
+        Estimated 2-norm condition number of the covariance being factored (``inf`` when it is
+        singular or indefinite, ``nan`` when it could not be estimated).
+
+    Attributes
+    ----------
+    step : str
+    condition_estimate : float
+    """
+
+    def __init__(self, message: str, step: str, condition_estimate: float) -> None:
+        super().__init__(message)
+        self.step = step
+        self.condition_estimate = float(condition_estimate)
+
+    def __reduce__(self):
+        # Exceptions are pickled from ``args`` alone; keep step and condition across processes.
+        return (type(self), (self.args[0], self.step, self.condition_estimate))

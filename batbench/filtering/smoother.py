@@ -1,0 +1,84 @@
+"""Square-root unscented Rauch–Tung–Striebel smoother over a stored forward pass."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from batbench.errors import InputError
+from batbench.filtering.gaussian import Gaussian
+from batbench.filtering.linalg import lower_factor_from_rows
+
+if TYPE_CHECKING:  # pragma: no cover
+    from batbench.filtering.ukf import PredictionRecord
+
+__all__ = ["smooth"]
+
+
+def smooth(
+    posteriors: Gaussian,
+    records: PredictionRecord,
+    *,
+    constraint: Callable[[Gaussian], Gaussian] | None = None,
+) -> Gaussian:
+    """Unscented RTS smoother in square-root form (Särkkä 2008; Särkkä 2013, §9.3).
+
+    Backwards from the last step, with the gain ``G_k`` and backward factor ``B_k`` that the
+    forward pass stored (:func:`~batbench.filtering.predict_with_record`):
+
+    - ``m_k^s = m_k + G_k (m_{k+1}^s - m_{k+1}^-)``
+    - ``S_k^s = tria([B_k, G_k S_{k+1}^s])``, i.e. ``P_k^s = B_k B_k^T + G_k P_{k+1}^s G_k^T``,
+
+    which equals the usual ``P_k + G_k (P_{k+1}^s - P_{k+1}^-) G_k^T`` without its subtraction:
+    one QR per step, no covariance formed, no downdate.
+
+    Parameters
+    ----------
+    posteriors : Gaussian
+        ``(n_step, n_x)`` filtered estimates.
+    records : PredictionRecord
+        ``(n_step - 1, n_x)``; ``records[k]`` is the prediction from ``posteriors[k]``.
+    constraint : callable, optional
+        ``Gaussian -> Gaussian`` projection applied to each smoothed estimate.
+
+    Returns
+    -------
+    Gaussian
+        ``(n_step, n_x)`` smoothed estimates; the last equals the last posterior.
+
+    Raises
+    ------
+    InputError
+        If the lengths or dimensions disagree.
+    FactorizationError
+        If a smoothed covariance is singular (step ``"smooth: step k"``).
+    """
+    if not isinstance(posteriors, Gaussian) or len(posteriors.batch_shape) != 1:
+        raise InputError("posteriors must be a Gaussian with one batch axis (n_step, n_x).")
+    n_step, n_state = posteriors.mean.shape
+    gains = np.asarray(records.smoother_gain)
+    if gains.shape != (n_step - 1, n_state, n_state):
+        raise InputError(
+            f"records must hold n_step - 1 = {n_step - 1} predictions of dimension {n_state}; "
+            f"got smoother gains of shape {gains.shape}."
+        )
+    predicted_means = records.predicted.mean
+    backward_factors = records.chol_backward_cov
+    means = np.empty((n_step, n_state))
+    factors = np.empty((n_step, n_state, n_state))
+    last = Gaussian(posteriors.mean[-1], posteriors.chol_cov[-1])
+    if constraint is not None:
+        last = constraint(last)
+    means[-1], factors[-1] = last.mean, last.chol_cov
+    for k in range(n_step - 2, -1, -1):
+        gain = gains[k]
+        means[k] = posteriors.mean[k] + gain @ (means[k + 1] - predicted_means[k])
+        factors[k] = lower_factor_from_rows(
+            (gain @ factors[k + 1]).T, lower_block=backward_factors[k], step=f"smooth: step {k}"
+        )
+        if constraint is not None:
+            projected = constraint(Gaussian(means[k], factors[k]))
+            means[k], factors[k] = projected.mean, projected.chol_cov
+    return Gaussian(means, factors)

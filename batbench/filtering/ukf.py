@@ -1,0 +1,784 @@
+"""Square-root unscented Kalman filter: predict, update and a frozen filter binding a model.
+
+The filter is the square-root UKF of van der Merwe & Wan (2001), the paper's §3.3 and §3.7, in
+array form: every covariance is carried as a lower Cholesky factor and every factor is computed
+by QR of weighted sigma-point deviations stacked on a noise factor. A negative covariance weight
+is applied as a rank-one downdate (:func:`~batbench.filtering.linalg.cholupdate`). The update
+factors the joint covariance of measurement and state by one orthogonal transformation, which
+yields the innovation factor, the gain's square root and the posterior factor together; no
+covariance, gain or inverse is ever formed.
+
+Model functions are batched: ``transition(points)`` maps ``(n_sigma, n_x)`` (or
+``(n_sigma, n_x + n_w)`` with augmented noise) to ``(n_sigma, n_x)`` and
+``measurement_function(points)`` maps ``(n_sigma, n_x)`` to ``(n_sigma, n_z)``; they are called
+once per step on all sigma points. Bind extra arguments (time step, camera rig) with
+``functools.partial``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+from batbench.errors import InputError, NumericalError
+from batbench.filtering.gaussian import Gaussian
+from batbench.filtering.linalg import (
+    check_nonsingular,
+    cholupdate,
+    joint_factor_from_rows,
+    lower_factor_from_rows,
+)
+from batbench.filtering.sigma_points import ScaledUnscentedTransform, SigmaPoints
+from batbench.filtering.smoother import smooth
+
+__all__ = [
+    "FilterResult",
+    "PredictionRecord",
+    "SquareRootUKF",
+    "UnitNormConstraint",
+    "UpdateResult",
+    "predict",
+    "predict_with_record",
+    "update",
+]
+
+DEFAULT_SCHEME = ScaledUnscentedTransform()
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+Transition = Callable[[np.ndarray], np.ndarray]
+MeasurementFunction = Callable[[np.ndarray], np.ndarray]
+Constraint = Callable[[Gaussian], Gaussian]
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """Outcome of one measurement update (fixed fields, whatever was observed).
+
+    Attributes
+    ----------
+    posterior : Gaussian
+        ``(n_x,)`` state after the update and the constraint projection.
+    innovation : (n_observed,) ndarray
+        ``z - predicted_measurement`` on the rows used, in measurement units.
+    chol_innovation_cov : (n_observed, n_observed) ndarray
+        Lower factor of the innovation covariance of the rows used.
+    log_likelihood : float
+        ``log N(innovation; 0, innovation covariance)``; 0 when no row was used.
+    nis : float
+        Normalised innovation squared; chi-square with ``n_observed`` degrees of freedom for a
+        consistent filter.
+    mask : (n_z,) ndarray of bool
+        Rows used (True) and dropped (False).
+    predicted_measurement : (n_z,) ndarray
+        Sigma-point mean of the measurement function for every row, used or not.
+    """
+
+    posterior: Gaussian
+    innovation: np.ndarray
+    chol_innovation_cov: np.ndarray
+    log_likelihood: float
+    nis: float
+    mask: np.ndarray
+    predicted_measurement: np.ndarray
+
+    @property
+    def n_observed(self) -> int:
+        """Number of measurement rows used."""
+        return int(np.count_nonzero(self.mask))
+
+
+@dataclass(frozen=True)
+class PredictionRecord:
+    """A prediction and what the RTS smoother needs of it; may hold a batch (leading axes).
+
+    The smoother needs the backward kernel ``x_k | x_{k+1} ~ N(m_k + G (x_{k+1} - m_pred),
+    B B^T)``; it is computed here, during the forward pass, where the sigma points are at hand,
+    so the smoother needs neither the model nor the cross-covariance.
+
+    Attributes
+    ----------
+    predicted : Gaussian
+        ``(..., n_x)`` predicted state ``x_{k+1}``.
+    smoother_gain : (..., n_x, n_x) ndarray
+        ``G = C P_pred^-1`` with ``C`` the cross-covariance of ``x_k`` and ``x_{k+1}``.
+    chol_backward_cov : (..., n_x, n_x) ndarray
+        Lower factor ``B`` of ``P_k - G P_pred G^T``; may be singular (e.g. noise-free states).
+    """
+
+    predicted: Gaussian
+    smoother_gain: np.ndarray
+    chol_backward_cov: np.ndarray
+
+    def __post_init__(self) -> None:
+        shape = self.predicted.mean.shape + (self.predicted.n_state,)
+        for name in ("smoother_gain", "chol_backward_cov"):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != shape:
+                raise InputError(f"PredictionRecord.{name} must have shape {shape}; got "
+                                 f"{value.shape}.")
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def stack(cls, records, *, n_state: int | None = None) -> PredictionRecord:
+        """Stack records along a new leading axis (``n_state`` is needed when empty)."""
+        records = list(records)
+        if not records:
+            if n_state is None:
+                raise InputError("stacking no records needs n_state")
+            empty = np.zeros((0, n_state, n_state))
+            return cls(Gaussian(np.zeros((0, n_state)), empty), empty, empty)
+        return cls(
+            Gaussian.stack([r.predicted for r in records]),
+            np.stack([r.smoother_gain for r in records]),
+            np.stack([r.chol_backward_cov for r in records]),
+        )
+
+    def __len__(self) -> int:
+        return len(self.predicted)
+
+    def __getitem__(self, index) -> PredictionRecord:
+        return PredictionRecord(
+            self.predicted[index], self.smoother_gain[index], self.chol_backward_cov[index]
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _single(gaussian: Gaussian, name: str) -> Gaussian:
+    if not isinstance(gaussian, Gaussian):
+        raise InputError(f"{name} must be a Gaussian; got {type(gaussian).__name__}.")
+    if gaussian.batch_shape:
+        raise InputError(f"{name} must be a single Gaussian; got a batch {gaussian.batch_shape}.")
+    return gaussian
+
+
+def _noise_factor(noise, n_dim: int, *, name: str) -> np.ndarray:
+    """Lower factor ``(n, n)`` from a std vector ``(n,)`` or a lower factor ``(n, n)``."""
+    noise = np.asarray(noise, dtype=float)
+    if noise.shape == (n_dim,):
+        if not (np.all(np.isfinite(noise)) and np.all(noise >= 0)):
+            raise InputError(f"{name} (standard deviations) must be finite and >= 0.")
+        return np.diag(noise)
+    if noise.shape == (n_dim, n_dim):
+        if not np.all(np.isfinite(noise)):
+            raise InputError(f"{name} must be finite.")
+        if np.any(np.triu(noise, 1)):
+            raise InputError(
+                f"{name} must be a lower-triangular Cholesky factor (zeros above the diagonal), "
+                "e.g. np.linalg.cholesky(covariance), or a vector of standard deviations."
+            )
+        return noise
+    raise InputError(
+        f"{name} must be a vector of standard deviations ({n_dim},) or a lower Cholesky factor "
+        f"({n_dim}, {n_dim}); got shape {noise.shape}."
+    )
+
+
+def _evaluate(function, points: np.ndarray, n_out: int, *, what: str, step: str) -> np.ndarray:
+    values = np.asarray(function(points), dtype=float)
+    if values.shape != (points.shape[0], n_out):
+        raise InputError(
+            f"{step}: the {what} must map sigma points {points.shape} (n_sigma, n_in) to "
+            f"({points.shape[0]}, {n_out}); got shape {values.shape}. It is called once on all "
+            "sigma points, not once per point."
+        )
+    finite = np.isfinite(values)
+    if not finite.all():
+        bad = np.flatnonzero(~finite.all(axis=1))
+        raise NumericalError(
+            f"{step}: the {what} returned NaN or inf at sigma point(s) {bad[:10].tolist()}; "
+            "the model is undefined that far from the mean. Reduce the spread (alpha) or the "
+            "covariance, or make the model total."
+        )
+    return values
+
+
+def _weight_split(covariance_weights: np.ndarray):
+    positive = covariance_weights > 0
+    negative = np.flatnonzero(covariance_weights < 0)
+    all_positive = bool(positive.all())
+    return positive, negative, all_positive
+
+
+def _weighted_rows(deviations: np.ndarray, weights: np.ndarray, positive, all_positive):
+    """``sqrt(w_i) * deviations[i]`` for the positive weights, in Fortran order for LAPACK."""
+    if all_positive:
+        return np.multiply(deviations, np.sqrt(weights)[:, None], order="F")
+    return np.multiply(deviations[positive], np.sqrt(weights[positive])[:, None], order="F")
+
+
+def _joint_downdate(chol_out, cross, chol_cond, out_vector, in_vector, weight, *, step):
+    n_out = chol_out.shape[0]
+    joint = np.zeros((n_out + chol_cond.shape[0],) * 2)
+    joint[:n_out, :n_out] = chol_out
+    joint[n_out:, :n_out] = cross
+    joint[n_out:, n_out:] = chol_cond
+    joint = cholupdate(joint, np.concatenate([out_vector, in_vector]), weight=weight, step=step)
+    return joint[:n_out, :n_out], joint[n_out:, :n_out], joint[n_out:, n_out:]
+
+
+def _apply_constraint(constraint: Constraint | None, gaussian: Gaussian) -> Gaussian:
+    if constraint is None:
+        return gaussian
+    projected = constraint(gaussian)
+    if not isinstance(projected, Gaussian) or projected.mean.shape != gaussian.mean.shape:
+        raise InputError(
+            "constraint must map a Gaussian to a Gaussian of the same shape "
+            f"{gaussian.mean.shape}; got {projected!r}."
+        )
+    return projected
+
+
+@dataclass(frozen=True)
+class _Propagation:
+    sigma: SigmaPoints
+    mean: np.ndarray
+    deviations: np.ndarray
+    state_deviations: np.ndarray
+
+
+def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Propagation:
+    n_x = prior.n_state
+    if augmented_noise_chol is None:
+        augmented = prior
+    else:
+        noise = np.asarray(augmented_noise_chol, dtype=float)
+        if noise.ndim != 2 or noise.shape[0] != noise.shape[1]:
+            raise InputError(
+                f"augmented_noise_chol must be a square lower factor (n_w, n_w); got "
+                f"{noise.shape}."
+            )
+        noise = _noise_factor(noise, noise.shape[0], name="augmented_noise_chol")
+        n_w = noise.shape[0]
+        chol = np.zeros((n_x + n_w, n_x + n_w))
+        chol[:n_x, :n_x] = prior.chol_cov
+        chol[n_x:, n_x:] = noise
+        augmented = Gaussian(np.concatenate([prior.mean, np.zeros(n_w)]), chol)
+    sigma = scheme.sigma_points(augmented)
+    propagated = _evaluate(transition, sigma.points, n_x, what="transition", step=step)
+    mean = sigma.weights.mean @ propagated
+    return _Propagation(
+        sigma=sigma,
+        mean=mean,
+        deviations=propagated - mean,
+        state_deviations=sigma.points[:, :n_x] - prior.mean,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Predict
+# --------------------------------------------------------------------------------------------
+
+
+def predict(
+    prior: Gaussian,
+    transition: Transition,
+    chol_process_noise=None,
+    *,
+    scheme=DEFAULT_SCHEME,
+    augmented_noise_chol=None,
+) -> Gaussian:
+    """Time update (paper §3.3.1): push the sigma points of ``prior`` through ``transition``.
+
+    Parameters
+    ----------
+    prior : Gaussian
+        ``(n_x,)`` state at step k.
+    transition : callable
+        ``(n_sigma, n_x) -> (n_sigma, n_x)``, or ``(n_sigma, n_x + n_w) -> (n_sigma, n_x)``
+        when ``augmented_noise_chol`` is given (the last ``n_w`` columns are the noise).
+    chol_process_noise : (n_x, n_x) or (n_x,) array_like, optional
+        Additive process noise as a lower Cholesky factor, or its standard deviations.
+        ``None``: no additive noise.
+    scheme : SigmaPointScheme, default ScaledUnscentedTransform()
+        Sigma points and weights (see its notes on negative weights).
+    augmented_noise_chol : (n_w, n_w) array_like, optional
+        Lower factor of non-additive noise ``w`` entering ``transition``; the sigma points are
+        then drawn from the augmented Gaussian ``N([x, 0], blockdiag(P, W))``.
+
+    Returns
+    -------
+    Gaussian
+        ``(n_x,)`` predicted state at step k + 1.
+
+    Raises
+    ------
+    FactorizationError
+        If the predicted covariance is singular or a negative-weight downdate fails.
+    NumericalError
+        If ``transition`` returns NaN or inf.
+
+    Examples
+    --------
+    >>> prior = Gaussian([0.0, 1.0], np.eye(2))
+    >>> constant_velocity = lambda x: x @ np.array([[1.0, 0.0], [1.0, 1.0]])  # p += v
+    >>> predicted = predict(prior, constant_velocity, [0.0, 0.1])
+    >>> predicted.mean.tolist(), predicted.covariance.round(12).tolist()
+    ([1.0, 1.0], [[2.0, 1.0], [1.0, 1.01]])
+    """
+    prior = _single(prior, "prior")
+    step = "predict"
+    propagation = _propagate(prior, transition, augmented_noise_chol, scheme, step=step)
+    n_x = prior.n_state
+    noise = None if chol_process_noise is None else _noise_factor(
+        chol_process_noise, n_x, name="chol_process_noise"
+    )
+    weights = propagation.sigma.weights.covariance
+    positive, negative, all_positive = _weight_split(weights)
+    rows = _weighted_rows(propagation.deviations, weights, positive, all_positive)
+    factor = lower_factor_from_rows(
+        rows, lower_block=noise, step=f"{step}: factor of the predicted covariance"
+    )
+    for index in negative:
+        factor = cholupdate(
+            factor, propagation.deviations[index], weight=weights[index],
+            step=f"{step}: downdate by sigma point {index} (covariance weight "
+                 f"{weights[index]:.3g})",
+        )
+    return Gaussian(propagation.mean, factor)
+
+
+def predict_with_record(
+    prior: Gaussian,
+    transition: Transition,
+    chol_process_noise=None,
+    *,
+    scheme=DEFAULT_SCHEME,
+    augmented_noise_chol=None,
+) -> PredictionRecord:
+    """:func:`predict`, also returning what the RTS smoother needs (gain and backward factor).
+
+    Parameters are those of :func:`predict`. The joint covariance of ``x_{k+1}`` and ``x_k``
+    is factored by one orthogonal transformation (array form), which gives the predicted factor
+    ``S``, ``C S^-T`` and the backward factor; the smoother gain is ``(C S^-T) S^-1``.
+
+    Returns
+    -------
+    PredictionRecord
+        ``predicted`` equals ``predict(...)`` up to rounding.
+
+    Raises
+    ------
+    FactorizationError
+        As :func:`predict`; and, with a negative covariance weight, if the backward covariance
+        is singular (the downdate needs a non-singular joint factor: use a full-rank process
+        noise or the default weights).
+    """
+    prior = _single(prior, "prior")
+    step = "predict (smoother record)"
+    propagation = _propagate(prior, transition, augmented_noise_chol, scheme, step=step)
+    n_x = prior.n_state
+    noise = None if chol_process_noise is None else _noise_factor(
+        chol_process_noise, n_x, name="chol_process_noise"
+    )
+    weights = propagation.sigma.weights.covariance
+    positive, negative, all_positive = _weight_split(weights)
+    chol_pred, cross, chol_backward = joint_factor_from_rows(
+        _weighted_rows(propagation.deviations, weights, positive, all_positive),
+        _weighted_rows(propagation.state_deviations, weights, positive, all_positive),
+        output_noise=noise,
+        step=f"{step}: joint factor of the predicted and current state",
+    )
+    for index in negative:
+        chol_pred, cross, chol_backward = _joint_downdate(
+            chol_pred, cross, chol_backward, propagation.deviations[index],
+            propagation.state_deviations[index], weights[index],
+            step=f"{step}: downdate by sigma point {index} (covariance weight "
+                 f"{weights[index]:.3g})",
+        )
+    gain = solve_triangular(
+        chol_pred, cross.T, lower=True, trans="T", check_finite=False
+    ).T
+    return PredictionRecord(Gaussian(propagation.mean, chol_pred), gain, chol_backward)
+
+
+# --------------------------------------------------------------------------------------------
+# Update
+# --------------------------------------------------------------------------------------------
+
+
+def _resolve_mask(measurement: np.ndarray, mask) -> np.ndarray:
+    finite = np.isfinite(measurement)
+    if mask is None:
+        return finite
+    mask = np.asarray(mask)
+    if mask.dtype != bool or mask.shape != measurement.shape:
+        raise InputError(
+            f"mask must be a boolean array of shape {measurement.shape} (True = use the row); "
+            f"got dtype {mask.dtype}, shape {mask.shape}."
+        )
+    if np.any(mask & ~finite):
+        rows = np.flatnonzero(mask & ~finite)
+        raise InputError(
+            f"measurement rows {rows[:10].tolist()} are NaN or inf but the mask uses them; set "
+            "mask False there (missing rows are dropped)."
+        )
+    return mask
+
+
+def update(
+    prior: Gaussian,
+    measurement,
+    measurement_function: MeasurementFunction,
+    measurement_noise,
+    *,
+    scheme=DEFAULT_SCHEME,
+    mask=None,
+    constraint: Constraint | None = None,
+) -> UpdateResult:
+    """Measurement update (paper §3.7) with missing rows dropped and a constraint projection.
+
+    Parameters
+    ----------
+    prior : Gaussian
+        ``(n_x,)`` predicted state.
+    measurement : (n_z,) array_like
+        Measurement ``z`` in measurement units; NaN marks a missing row.
+    measurement_function : callable
+        ``(n_sigma, n_x) -> (n_sigma, n_z)``, evaluated once on all sigma points.
+    measurement_noise : (n_z,) or (n_z, n_z) array_like
+        Additive measurement noise: standard deviation per row, or a lower Cholesky factor of
+        its covariance.
+    scheme : SigmaPointScheme, default ScaledUnscentedTransform()
+    mask : (n_z,) array_like of bool, optional
+        Rows to use. A dropped row has infinite variance: it leaves the estimate unchanged.
+        Default: the finite rows of ``measurement``. A row that is used must be finite.
+    constraint : callable, optional
+        ``Gaussian -> Gaussian`` projection applied to the posterior (e.g.
+        :class:`UnitNormConstraint` for a quaternion; Julier & LaViola 2007).
+
+    Returns
+    -------
+    UpdateResult
+
+    Raises
+    ------
+    InputError
+        On shapes that do not fit, or a used row that is not finite.
+    FactorizationError
+        If the innovation or posterior covariance is singular or a downdate fails.
+    NumericalError
+        If ``measurement_function`` returns NaN or inf.
+
+    Examples
+    --------
+    >>> prior = Gaussian([0.0, 0.0], np.eye(2))
+    >>> result = update(prior, [1.0, np.nan], lambda x: x, [1.0, 1.0])
+    >>> result.posterior.mean.round(12).tolist(), result.n_observed, round(result.nis, 12)
+    ([0.5, 0.0], 1, 0.5)
+    """
+    prior = _single(prior, "prior")
+    step = "update"
+    measurement = np.asarray(measurement, dtype=float)
+    if measurement.ndim != 1:
+        raise InputError(f"measurement must have shape (n_z,); got {measurement.shape}.")
+    n_z = measurement.shape[0]
+    mask = _resolve_mask(measurement, mask)
+    noise = np.asarray(measurement_noise, dtype=float)
+    noise_factor = _noise_factor(noise, n_z, name="measurement_noise")
+    sigma = scheme.sigma_points(prior)
+    predicted_rows = _evaluate(
+        measurement_function, sigma.points, n_z, what="measurement function", step=step
+    )
+    predicted_measurement = sigma.weights.mean @ predicted_rows
+    used = np.flatnonzero(mask)
+    n_used = used.size
+    if n_used == 0:
+        posterior = _apply_constraint(constraint, prior)
+        return UpdateResult(
+            posterior, np.zeros(0), np.zeros((0, 0)), 0.0, 0.0, mask, predicted_measurement
+        )
+    if n_used == n_z:
+        deviations = predicted_rows - predicted_measurement
+        innovation = measurement - predicted_measurement
+        noise_used = noise_factor
+    else:
+        deviations = predicted_rows[:, used] - predicted_measurement[used]
+        innovation = measurement[used] - predicted_measurement[used]
+        if noise.ndim == 1:
+            noise_used = np.diag(noise[used])
+        else:
+            noise_used = lower_factor_from_rows(
+                noise_factor[used].T, step=f"{step}: measurement noise of the observed rows"
+            )
+    weights = sigma.weights.covariance
+    positive, negative, all_positive = _weight_split(weights)
+    state_deviations = sigma.points - prior.mean
+    chol_innovation, cross, chol_posterior = joint_factor_from_rows(
+        _weighted_rows(deviations, weights, positive, all_positive),
+        _weighted_rows(state_deviations, weights, positive, all_positive),
+        output_noise=noise_used,
+        step=f"{step}: joint factor of the innovation and the state",
+    )
+    for index in negative:
+        chol_innovation, cross, chol_posterior = _joint_downdate(
+            chol_innovation, cross, chol_posterior, deviations[index], state_deviations[index],
+            weights[index],
+            step=f"{step}: downdate by sigma point {index} (covariance weight "
+                 f"{weights[index]:.3g})",
+        )
+    whitened = solve_triangular(chol_innovation, innovation, lower=True, check_finite=False)
+    nis = float(whitened @ whitened)
+    log_likelihood = float(
+        -0.5 * nis - np.log(np.diagonal(chol_innovation)).sum() - 0.5 * n_used * _LOG_2PI
+    )
+    check_nonsingular(chol_posterior, step=f"{step}: posterior factor", what="posterior")
+    posterior = Gaussian(prior.mean + cross @ whitened, chol_posterior)
+    posterior = _apply_constraint(constraint, posterior)
+    return UpdateResult(
+        posterior, innovation, chol_innovation, log_likelihood, nis, mask, predicted_measurement
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Constraint projection
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class UnitNormConstraint:
+    """Project a block of the state onto the unit sphere (e.g. a quaternion), mean only.
+
+    The estimate projection of Julier & LaViola (2007, §III): the posterior mean's block is
+    divided by its norm. The covariance is left as it is, so its factor stays non-singular
+    (projecting it too would make it singular along the block's radial direction).
+
+    Parameters
+    ----------
+    indices : tuple of int
+        Positions of the block in the state vector.
+
+    Examples
+    --------
+    >>> g = Gaussian([5.0, 0.0, 2.0, 0.0], np.eye(4))
+    >>> UnitNormConstraint((1, 2)).__call__(g).mean.tolist()
+    [5.0, 0.0, 1.0, 0.0]
+    """
+
+    indices: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "indices", tuple(int(i) for i in self.indices))
+        if not self.indices:
+            raise InputError("UnitNormConstraint needs at least one index.")
+
+    def __call__(self, gaussian: Gaussian) -> Gaussian:
+        block = gaussian.mean[..., list(self.indices)]
+        norm = np.linalg.norm(block, axis=-1, keepdims=True)
+        if not np.all(norm > 0):
+            raise NumericalError(
+                f"cannot normalise state block {self.indices}: its mean is zero."
+            )
+        mean = gaussian.mean.copy()
+        mean[..., list(self.indices)] = block / norm
+        return Gaussian(mean, gaussian.chol_cov)
+
+
+# --------------------------------------------------------------------------------------------
+# The bound filter
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """A forward pass over ``n_step`` measurements.
+
+    Step ``t`` updates ``priors[t]`` with measurement ``t`` into ``posteriors[t]``;
+    ``records[t]`` predicts ``posteriors[t]`` into ``priors[t + 1]``.
+
+    Attributes
+    ----------
+    priors, posteriors : Gaussian
+        ``(n_step, n_x)``.
+    records : PredictionRecord
+        ``(n_step - 1, n_x)``, for :func:`~batbench.filtering.smooth`.
+    log_likelihood : (n_step,) ndarray
+        Log-likelihood of each measurement given the past (0 where nothing was observed).
+    nis : (n_step,) ndarray
+        Normalised innovation squared of each step.
+    n_observed : (n_step,) ndarray of int
+        Measurement rows used at each step (the NIS's degrees of freedom).
+    predicted_measurement : (n_step, n_z) ndarray
+        Sigma-point mean of the measurement function on each prior.
+    innovation : (n_step, n_z) ndarray
+        ``z - predicted_measurement`` on used rows, NaN on dropped rows.
+    """
+
+    priors: Gaussian
+    posteriors: Gaussian
+    records: PredictionRecord
+    log_likelihood: np.ndarray
+    nis: np.ndarray
+    n_observed: np.ndarray
+    predicted_measurement: np.ndarray
+    innovation: np.ndarray
+
+    @property
+    def total_log_likelihood(self) -> float:
+        """Log-likelihood of all measurements, ``sum(log_likelihood)``."""
+        return float(np.sum(self.log_likelihood))
+
+
+@dataclass(frozen=True)
+class SquareRootUKF:
+    """A square-root UKF bound to a model; frozen, it holds no estimate.
+
+    Parameters
+    ----------
+    transition : callable
+        ``(n_sigma, n_x) -> (n_sigma, n_x)`` (with augmented noise: ``(n_sigma, n_x + n_w)``).
+    measurement_function : callable
+        ``(n_sigma, n_x) -> (n_sigma, n_z)``.
+    chol_process_noise : (n_x, n_x) or (n_x,) array_like, optional
+        Additive process noise (lower factor or standard deviations).
+    measurement_noise : (n_z,) or (n_z, n_z) array_like, optional
+        Default measurement noise (standard deviations or lower factor); each update may pass
+        its own, as the paper does (§3.7).
+    scheme : SigmaPointScheme, default ScaledUnscentedTransform()
+    augmented_noise_chol : (n_w, n_w) array_like, optional
+        Non-additive process noise, see :func:`predict`.
+    constraint : callable, optional
+        Projection applied after each update (and to smoothed estimates).
+
+    Examples
+    --------
+    >>> ukf = SquareRootUKF(lambda x: x, lambda x: x, [0.1], measurement_noise=[1.0])
+    >>> result = ukf.filter(Gaussian([0.0], [[1.0]]), np.array([[1.0], [np.nan], [1.0]]))
+    >>> result.n_observed.tolist(), result.posteriors.mean[:, 0].round(4).tolist()
+    ([1, 0, 1], [0.5, 0.5, 0.6711])
+    """
+
+    transition: Transition
+    measurement_function: MeasurementFunction
+    chol_process_noise: np.ndarray | None = None
+    measurement_noise: np.ndarray | None = None
+    scheme: object = field(default=DEFAULT_SCHEME)
+    augmented_noise_chol: np.ndarray | None = None
+    constraint: Constraint | None = None
+
+    def predict(self, posterior: Gaussian) -> Gaussian:
+        """Predicted state at the next step; see :func:`predict`."""
+        return predict(
+            posterior, self.transition, self.chol_process_noise, scheme=self.scheme,
+            augmented_noise_chol=self.augmented_noise_chol,
+        )
+
+    def predict_with_record(self, posterior: Gaussian) -> PredictionRecord:
+        """Prediction with the smoother's record; see :func:`predict_with_record`."""
+        return predict_with_record(
+            posterior, self.transition, self.chol_process_noise, scheme=self.scheme,
+            augmented_noise_chol=self.augmented_noise_chol,
+        )
+
+    def update(
+        self, prior: Gaussian, measurement, *, measurement_noise=None, mask=None
+    ) -> UpdateResult:
+        """Measurement update; see :func:`update`. ``measurement_noise`` overrides the bound."""
+        noise = self._measurement_noise(measurement_noise)
+        return update(
+            prior, measurement, self.measurement_function, noise, scheme=self.scheme,
+            mask=mask, constraint=self.constraint,
+        )
+
+    def _measurement_noise(self, measurement_noise):
+        noise = self.measurement_noise if measurement_noise is None else measurement_noise
+        if noise is None:
+            raise InputError(
+                "no measurement noise: bind measurement_noise to the SquareRootUKF or pass it "
+                "to update/filter."
+            )
+        return noise
+
+    def filter(
+        self,
+        initial: Gaussian,
+        measurements,
+        *,
+        measurement_noise=None,
+        measurement_std=None,
+    ) -> FilterResult:
+        """Run predict and update over a sequence, recording what the smoother needs.
+
+        Parameters
+        ----------
+        initial : Gaussian
+            ``(n_x,)`` prior of the first step (before its measurement).
+        measurements : (n_step, n_z) array_like
+            One measurement per step; NaN marks a missing row (dropped).
+        measurement_noise : (n_z,) or (n_z, n_z) array_like, optional
+            Noise of every step; default the bound one.
+        measurement_std : (n_step, n_z) array_like, optional
+            Standard deviation per step and row instead (may be NaN where the row is missing).
+
+        Returns
+        -------
+        FilterResult
+        """
+        measurements = np.asarray(measurements, dtype=float)
+        if measurements.ndim != 2:
+            raise InputError(
+                f"measurements must have shape (n_step, n_z); got {measurements.shape}."
+            )
+        n_step, n_z = measurements.shape
+        if n_step == 0:
+            raise InputError("measurements must hold at least one step.")
+        if measurement_std is not None:
+            if measurement_noise is not None:
+                raise InputError("pass measurement_noise or measurement_std, not both.")
+            measurement_std = np.asarray(measurement_std, dtype=float)
+            if measurement_std.shape != measurements.shape:
+                raise InputError(
+                    f"measurement_std must have the shape of measurements {measurements.shape};"
+                    f" got {measurement_std.shape}."
+                )
+        else:
+            constant_noise = self._measurement_noise(measurement_noise)
+        prior = _single(initial, "initial")
+        priors, posteriors, records = [], [], []
+        log_likelihood = np.zeros(n_step)
+        nis = np.zeros(n_step)
+        n_observed = np.zeros(n_step, dtype=int)
+        predicted_measurement = np.empty((n_step, n_z))
+        innovation = np.full((n_step, n_z), np.nan)
+        for t in range(n_step):
+            if t > 0:
+                record = self.predict_with_record(posteriors[-1])
+                records.append(record)
+                prior = record.predicted
+            if measurement_std is None:
+                noise = constant_noise
+            else:
+                noise = np.where(np.isfinite(measurements[t]), measurement_std[t], 1.0)
+            result = self.update(prior, measurements[t], measurement_noise=noise)
+            priors.append(prior)
+            posteriors.append(result.posterior)
+            log_likelihood[t] = result.log_likelihood
+            nis[t] = result.nis
+            n_observed[t] = result.n_observed
+            predicted_measurement[t] = result.predicted_measurement
+            innovation[t, result.mask] = result.innovation
+        return FilterResult(
+            priors=Gaussian.stack(priors),
+            posteriors=Gaussian.stack(posteriors),
+            records=PredictionRecord.stack(records, n_state=prior.n_state),
+            log_likelihood=log_likelihood,
+            nis=nis,
+            n_observed=n_observed,
+            predicted_measurement=predicted_measurement,
+            innovation=innovation,
+        )
+
+    def smooth(self, result: FilterResult) -> Gaussian:
+        """Unscented RTS smoothing of a forward pass; see :func:`~batbench.filtering.smooth`."""
+        return smooth(result.posteriors, result.records, constraint=self.constraint)
