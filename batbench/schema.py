@@ -84,6 +84,10 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
     "log_likelihood": ((FRAME,), "1", "log-likelihood of the measurements of the frame"),
     "diverged": ((FRAME,), "1", "innovation failed the consistency gate (1) or not (0)"),
     "bone_length": ((FRAME, "segment"), "m", "estimated bone length"),
+    # initialisation clicks (observations.nc; the frame clicked is the attribute click_frame)
+    "click_uv": ((CAMERA, MARKER, UV_AXIS), "pixel", "2D marker position clicked for the "
+                                                    "initialisation (NaN = not clicked)"),
+    "click_sigma": ((CAMERA, MARKER), "pixel", "standard deviation of a click"),
 }
 
 

@@ -24,3 +24,14 @@ from batbench.io.dltdv import write_dlt_coefficients as write_dlt_coefficients
 from batbench.io.dltdv import write_dltdv_points as write_dltdv_points
 from batbench.io.dltdv import write_dltdv_xyzpts as write_dltdv_xyzpts
 from batbench.io.dltdv import write_dltdv_xyzres as write_dltdv_xyzres
+from batbench.io.sequence import Sequence as Sequence
+from batbench.io.sequence import open_sequence as open_sequence
+from batbench.io.sequence import read_netcdf as read_netcdf
+from batbench.io.sequence import write_netcdf as write_netcdf
+from batbench.io.sequence import write_sequence_toml as write_sequence_toml
+from batbench.io.video import ImageFolderFrames as ImageFolderFrames
+from batbench.io.video import VideoFrames as VideoFrames
+from batbench.io.video import VideoWriter as VideoWriter
+from batbench.io.video import open_frames as open_frames
+from batbench.io.video import write_image_folder as write_image_folder
+from batbench.io.video import write_video as write_video

@@ -14,7 +14,7 @@ straight between them). The 8-bit image is built from these buffers:
   on top of the surface, **only for visible markers**;
 * sensor noise: ``N(0, read_noise^2 + signal / gain)`` DN, i.e. read noise plus shot noise that
   grows with brightness, rounded and clipped to [0, 255]. With the default read noise of
-  0.2 DN most of the dark background reads exactly 0 (about 0.6% of its pixels read 1), which
+  0.15 DN most of the dark background reads exactly 0 (about 0.04% of its pixels read 1), which
   keeps lossless video small; the bat itself carries a few DN of noise.
 
 Visibility is decided on the buffers, and is the truth the rest of batbench is measured
@@ -79,7 +79,7 @@ class RenderConfig:
     light: tuple[float, float, float] = (0.3, 0.2, 1.0)
     marker_amplitude: float = 135.0
     marker_sigma: float = 1.2
-    read_noise: float = 0.2
+    read_noise: float = 0.15
     gain: float = 6.0
     noise: bool = True
     markers: bool = True

@@ -1,0 +1,317 @@
+"""Sequence folders (DESIGN.md, data contract): ``open_sequence`` and the writers behind it.
+
+A sequence folder holds::
+
+    sequence.toml      [sequence] name, fps, model, n_frames, pixel_convention, cameras (order),
+                       calibration, observations, truth; [video] camera -> file or folder;
+                       [markers] name in the files -> model marker; optional [simulation]
+    calibration.toml   the rig (batbench.io.write_calibration), cameras in file order
+    <camera>.mkv  or  <camera>/000000.png ...   frames
+    observations.nc    optional 2D observations (schema.observations_dataset)
+    truth.nc           optional simulated truth (schema.truth_dataset)
+
+Everything is read lazily: frames on request (random access), NetCDF files on first use, loaded
+into memory and closed (no file handle stays open).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import tomllib
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+import xarray as xr
+
+from batbench.errors import CalibrationError, FormatError, SequenceError
+from batbench.io.calibration import atomic_write_text, read_calibration
+from batbench.io.video import open_frames
+from batbench.schema import PIXEL_CONVENTION
+
+__all__ = [
+    "Sequence",
+    "open_sequence",
+    "write_sequence_toml",
+    "write_netcdf",
+    "read_netcdf",
+    "SEQUENCE_FILE",
+]
+
+SEQUENCE_FILE = "sequence.toml"
+
+
+def write_netcdf(ds: xr.Dataset, path, *, compression: int = 4) -> None:
+    """Write a Dataset to NetCDF-4 atomically (temporary file in the same folder + os.replace).
+
+    Data variables are zlib-compressed (``compression`` 1–9, 0 for none); values are unchanged.
+    """
+    path = Path(path)
+    encoding = {}
+    if compression:
+        encoding = {name: {"zlib": True, "complevel": int(compression)}
+                    for name, var in ds.data_vars.items() if var.dtype.kind in "fiub"}
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_netcdf(path) -> xr.Dataset:
+    """Read a NetCDF file fully into memory and close it.
+
+    Raises
+    ------
+    SequenceError
+        Naming the file when it is missing or not a readable NetCDF file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SequenceError(f"{path}: NetCDF file not found")
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            return ds.load()
+    except (OSError, ValueError) as exc:
+        raise SequenceError(f"{path}: not a readable NetCDF file ({exc})") from None
+
+
+def write_sequence_toml(folder, *, name: str, fps: float, model: str, n_frames: int,
+                        cameras, videos, markers=None, calibration="calibration.toml",
+                        observations: str | None = None, truth: str | None = None,
+                        extra: dict | None = None) -> Path:
+    """Write ``sequence.toml`` into ``folder`` atomically and return its path.
+
+    Parameters
+    ----------
+    folder : str or Path
+    name : str
+    fps : float
+        Frames per second.
+    model : str
+        Articulated model name (``"bat52"``).
+    n_frames : int
+    cameras : sequence of str
+        Camera order (the calibration's file order).
+    videos : sequence of str
+        Video file or image folder of each camera, relative to ``folder``, in camera order.
+    markers : dict or sequence of str, optional
+        Marker map: name used in the files -> model marker name (a sequence means identity).
+    calibration, observations, truth : str, optional
+        File names relative to ``folder`` (``None`` leaves the optional ones out).
+    extra : dict, optional
+        Further TOML tables (e.g. ``{"simulation": {...}}``).
+    """
+    folder = Path(folder)
+    cameras = [str(c) for c in cameras]
+    videos = [str(v) for v in videos]
+    if len(videos) != len(cameras):
+        raise SequenceError(f"{folder}: {len(cameras)} cameras but {len(videos)} videos")
+    head = {"name": str(name), "fps": float(fps), "model": str(model), "n_frames": int(n_frames),
+            "pixel_convention": PIXEL_CONVENTION, "cameras": cameras,
+            "calibration": str(calibration)}
+    if observations:
+        head["observations"] = str(observations)
+    if truth:
+        head["truth"] = str(truth)
+    doc = {"sequence": head, "video": dict(zip(cameras, videos, strict=True))}
+    if markers is not None:
+        doc["markers"] = (dict(markers) if isinstance(markers, dict)
+                          else {str(m): str(m) for m in markers})
+    for key, table in (extra or {}).items():
+        doc[key] = table
+    path = folder / SEQUENCE_FILE
+    atomic_write_text(path, tomli_w.dumps(doc))
+    return path
+
+
+class Sequence:
+    """An opened sequence folder (see :func:`open_sequence`).
+
+    Attributes
+    ----------
+    path : Path
+        The folder.
+    config : dict
+        The parsed ``sequence.toml``.
+    name : str
+    fps : float
+    model : str
+    n_frames : int
+    camera_names : tuple of str
+        In the sequence's (calibration's) order.
+    marker_names : tuple of str
+        Model marker names observed in this sequence (values of the marker map).
+    rig : CameraRig
+    """
+
+    def __init__(self, path: Path, config: dict, rig, readers: dict):
+        self.path = path
+        self.config = config
+        head = config["sequence"]
+        self.name = str(head.get("name", path.name))
+        self.fps = float(head["fps"])
+        self.model = str(head.get("model", "bat52"))
+        self.rig = rig
+        self.camera_names = tuple(rig.names)
+        self._readers = readers
+        self.n_frames = next(iter(readers.values())).n_frames
+        markers = config.get("markers", {})
+        self.marker_names = tuple(str(v) for v in markers.values())
+        self.marker_map = {str(k): str(v) for k, v in markers.items()}
+
+    def __repr__(self) -> str:
+        return (f"Sequence({str(self.path)!r}, cameras={list(self.camera_names)}, "
+                f"n_frames={self.n_frames}, fps={self.fps})")
+
+    def _reader(self, camera):
+        if isinstance(camera, int | np.integer):
+            camera = self.camera_names[int(camera)]
+        try:
+            return self._readers[str(camera)]
+        except KeyError:
+            raise KeyError(f"no camera {camera!r}; cameras are {list(self.camera_names)}") from None
+
+    def frames(self, camera, index):
+        """Frames of one camera, read lazily.
+
+        Parameters
+        ----------
+        camera : str or int
+            Camera name or position.
+        index : int, slice or sequence of int
+            Frame index (0-based) or indices.
+
+        Returns
+        -------
+        (H, W) uint8 ndarray for an int index, ``(n, H, W)`` otherwise.
+        """
+        reader = self._reader(camera)
+        if isinstance(index, int | np.integer):
+            return reader.read(int(index))
+        if isinstance(index, slice):
+            index = range(*index.indices(self.n_frames))
+        return np.stack([reader.read(int(i)) for i in index])
+
+    def video_path(self, camera) -> Path:
+        """The video file (or image folder) of a camera."""
+        return self._reader(camera).path
+
+    def _optional(self, key: str):
+        name = self.config["sequence"].get(key)
+        if name is None:
+            default = self.path / f"{key}.nc"
+            return read_netcdf(default) if default.is_file() else None
+        return read_netcdf(self.path / name)
+
+    @cached_property
+    def observations(self) -> xr.Dataset | None:
+        """The observations Dataset (``observations.nc``), or None when the folder has none."""
+        return self._optional("observations")
+
+    @cached_property
+    def truth(self) -> xr.Dataset | None:
+        """The simulated truth Dataset (``truth.nc``), or None when the folder has none."""
+        return self._optional("truth")
+
+    def close(self) -> None:
+        """Release the video decoders (they reopen on the next read)."""
+        for reader in self._readers.values():
+            reader.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _load_config(path: Path) -> dict:
+    toml_path = path / SEQUENCE_FILE
+    if not toml_path.is_file():
+        raise SequenceError(f"{toml_path}: sequence.toml not found (is {path} a sequence "
+                            "folder?)")
+    try:
+        with open(toml_path, "rb") as f:
+            config = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise SequenceError(f"{toml_path}: not valid TOML ({exc})") from None
+    head = config.get("sequence")
+    if not isinstance(head, dict):
+        raise SequenceError(f"{toml_path}: missing the [sequence] table")
+    for key in ("fps", "cameras"):
+        if key not in head:
+            raise SequenceError(f"{toml_path}: [sequence] is missing {key!r}")
+    if not float(head["fps"]) > 0:
+        raise SequenceError(f"{toml_path}: fps must be positive; got {head['fps']}")
+    return config
+
+
+def open_sequence(path) -> Sequence:
+    """Open a sequence folder lazily.
+
+    Parameters
+    ----------
+    path : str or Path
+        The folder (or its ``sequence.toml``).
+
+    Returns
+    -------
+    Sequence
+
+    Raises
+    ------
+    SequenceError
+        Naming the file: a missing ``sequence.toml``, calibration, video or image folder; a
+        video that cannot be decoded or is truncated; cameras with different frame counts; a
+        calibration whose cameras are not those of ``sequence.toml``; a frame count that
+        disagrees with ``n_frames``.
+    """
+    path = Path(path)
+    if path.name == SEQUENCE_FILE:
+        path = path.parent
+    config = _load_config(path)
+    head = config["sequence"]
+    cameras = [str(c) for c in head["cameras"]]
+    calib_path = path / head.get("calibration", "calibration.toml")
+    if not calib_path.is_file():
+        raise SequenceError(f"{calib_path}: calibration file not found")
+    try:
+        rig = read_calibration(calib_path)
+    except (CalibrationError, FormatError) as exc:
+        raise SequenceError(f"{calib_path}: {exc}") from None
+    if sorted(rig.names) != sorted(cameras):
+        raise SequenceError(f"{calib_path}: cameras {list(rig.names)} are not the cameras "
+                            f"{cameras} of {path / SEQUENCE_FILE}")
+    if list(rig.names) != cameras:
+        rig = rig.subset(cameras)
+    videos = config.get("video", {})
+    readers = {}
+    for cam in cameras:
+        name = videos.get(cam)
+        if name is None:
+            raise SequenceError(f"{path / SEQUENCE_FILE}: [video] has no entry for camera "
+                                f"{cam!r}")
+        readers[cam] = open_frames(path / name)
+    counts = {cam: r.n_frames for cam, r in readers.items()}
+    if len(set(counts.values())) != 1:
+        detail = ", ".join(f"{readers[c].path} has {n}" for c, n in counts.items())
+        raise SequenceError(f"cameras have different frame counts: {detail}")
+    for cam, reader in readers.items():
+        size = tuple(rig[cam].size)
+        if tuple(reader.size) != size:
+            raise SequenceError(f"{reader.path}: frames are {reader.size[0]}x{reader.size[1]} "
+                                f"px but {calib_path} says camera {cam!r} is "
+                                f"{size[0]}x{size[1]}")
+    n = next(iter(counts.values()))
+    if "n_frames" in head and int(head["n_frames"]) != n:
+        first = next(iter(readers.values())).path
+        raise SequenceError(f"{first}: has {n} frames but {path / SEQUENCE_FILE} says "
+                            f"n_frames = {head['n_frames']}")
+    return Sequence(path, config, rig, readers)
