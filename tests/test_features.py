@@ -63,14 +63,16 @@ def test_flow_recovers_known_subpixel_motion(motion):
 
 def test_flow_reuses_pyramids_and_matches_one_opencv_call():
     rng = np.random.default_rng(2)
-    scenes = [random_scene((160, 200), 6, rng=rng) for _ in range(2)]
-    frames = {(c, f): render(s, rng=10 * c + f, affine=_affine(0, 1, (0.7 * f, -0.4 * f),
+    # dots down to 3 px from the border, where OpenCV's coarse levels fail and it recovers
+    scenes = [random_scene((160, 200), 10, rng=rng, margin=3.0) for _ in range(2)]
+    frames = {(c, f): render(s, rng=10 * c + f, affine=_affine(0, 1, (2.7 * f, -1.4 * f),
                                                                  (100, 80)))
               for c, s in enumerate(scenes) for f in range(5)}
-    config = FlowConfig()
+    config = FlowConfig(fb_threshold=1e9, min_ncc=None)  # compare LK itself
     tracker = OpticalFlowTracker(config, max_cached=4)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.max_iterations,
                 config.epsilon)
+    n_lost = 0
     for f in range(4):
         for c in range(2):
             (image0, uv0), (image1, _) = frames[c, f], frames[c, f + 1]
@@ -80,13 +82,36 @@ def test_flow_reuses_pyramids_and_matches_one_opencv_call():
                 image0, image1, uv0.astype(np.float32).reshape(-1, 1, 2), None,
                 winSize=(config.window, config.window), maxLevel=config.levels,
                 criteria=criteria, minEigThreshold=config.min_eigen_threshold)
-            assert status.all()
-            np.testing.assert_allclose(pred.uv, ref.reshape(-1, 2), atol=1e-3)
+            _, back_status, _ = cv2.calcOpticalFlowPyrLK(
+                image1, image0, ref, None, winSize=(config.window, config.window),
+                maxLevel=config.levels, criteria=criteria,
+                minEigThreshold=config.min_eigen_threshold)
+            lost = ~(status.reshape(-1).astype(bool) & back_status.reshape(-1).astype(bool))
+            np.testing.assert_array_equal(pred.reason == FlowReason.LOST, lost)
+            np.testing.assert_allclose(pred.uv[pred.ok], ref.reshape(-1, 2)[pred.ok], atol=1e-3)
+            n_lost += int(lost.sum())
+    assert n_lost > 0  # the comparison covered OpenCV's failures too
     # each frame of each camera built once; frames 1..3 reused as reference frames
     assert tracker.cache.n_builds == 2 * 5
     assert tracker.cache.n_hits == 2 * 3
     assert tracker.cache.n_stale == 0
     assert len(tracker.cache) == 4
+
+
+def test_flow_tracks_an_isolated_dot_whose_coarse_levels_are_flat():
+    """As in OpenCV, a level too flat for LK is skipped, not fatal (only level 0 decides)."""
+    scene = _single_dot((256, 256), [[120.3, 124.6]], sigma=1.0, peak=60.0)
+    image0, _ = render(scene, rng=0, noise=1.0)
+    image1, truth1 = render(scene, rng=1, noise=1.0, affine=_affine(0, 1, (3.3, -2.1), (128, 128)))
+    pyramid = build_pyramid(image0)
+    assert len(pyramid) == 4
+    _, status, _ = cv2.calcOpticalFlowPyrLK(  # the top level alone loses the dot
+        pyramid[3], build_pyramid(image1)[3], np.float32([[[15.04, 15.58]]]), None,
+        winSize=(21, 21), maxLevel=0)
+    assert not status.any()
+    pred = predict_flow(image0, image1, scene.markers)
+    assert pred.ok.all()
+    assert np.hypot(*(pred.uv - truth1).T).max() < 0.1
 
 
 def test_pyramid_cache_rebuilds_a_reused_key_and_evicts_oldest():
@@ -196,7 +221,7 @@ def test_corner_refinement_accuracy_on_rendered_dots(subpixel, median_max, p95_m
     rng = np.random.default_rng(7)
     config = CornerConfig(subpixel=subpixel)
     errors, near_edge, found = [], [], []
-    for trial in range(40):
+    for trial in range(80):
         scene = random_scene((160, 160), 8, rng=rng, edge_fraction=0.4)
         image, truth = render(scene, rng=trial, noise=3.0)
         predicted = truth + rng.normal(0.0, 1.0, truth.shape)
@@ -207,7 +232,7 @@ def test_corner_refinement_accuracy_on_rendered_dots(subpixel, median_max, p95_m
         found.append(meas.found)
     errors, near_edge, found = map(np.concatenate, (errors, near_edge, found))
     assert found.mean() >= 0.98
-    assert near_edge.sum() > 80
+    assert near_edge.sum() > 250
     e = errors[found]
     assert np.median(e) <= median_max and np.percentile(e, 95) <= p95_max
     assert np.median(errors[found & near_edge]) <= 0.3  # the target near the membrane edge

@@ -24,11 +24,17 @@ everything wider than the square (smooth shading, the membrane and its straight 
 keeps the dots. Harris then finds the dots; the sub-pixel centre is the **weighted
 least-squares fit of a quadratic to the log intensity** of the top-hat (a Gaussian's log is a
 quadratic; weights ``intensity²``, Guo 2011) in a ``(2f+1)²`` neighbourhood of the brightest
-pixel, ``f = fit_radius``. Measured on 80 random scenes (noise 3 gray levels, ~40 % of the
-dots 1.5–5 px from an edge): median 0.03 px, 95th percentile 0.15 px
-(``tests/test_features.py`` checks median <= 0.3 px and 95 % <= 0.5 px). The quadratic fit of
-the Harris response itself (``subpixel="harris"``) is also offered: median 0.05 px, 95 %
-0.22 px on the same scenes.
+pixel, ``f = fit_radius``. Measured on 1600 dots in 200 random scenes (noise 3 gray levels,
+half of the dots 1.5–5 px inside the membrane's edge, predictions off by 1 px rms): median
+0.03 px, 95th percentile 0.17 px (near the edge 0.04 / 0.25 px, elsewhere 0.02 / 0.06 px);
+with noise 6 gray levels 0.06 / 0.20 px. The quadratic fit of the Harris response itself
+(``subpixel="harris"``) is offered too: 0.05 / 0.19 px (noise 3), 0.09 / 0.26 px (noise 6).
+``tests/test_features.py`` checks both against the 0.3 px median target.
+
+Dots right at a membrane corner (a wing tip) are harder: the top-hat keeps part of the
+corner, and 3 px inside a corner the error is 0.07 px median but 0.8 px at the 95th
+percentile; membrane corners without a dot are also the only false features seen (2 % of
+predictions within 10 px of an edge but 20 px from any dot).
 
 Shapes: ``N`` markers of one image; points ``(N, 2)`` are OpenCV ``(u, v)`` px, NaN = missing;
 covariances ``(N, 2, 2)`` px².

@@ -16,9 +16,11 @@ still open: a list of levels is rejected as "not a numpy array"). :class:`Optica
 therefore caches the levels of every frame's pyramid, keyed by ``(camera, frame)``, and runs
 the coarse-to-fine loop itself: one single-level call (``maxLevel=0``) per level, seeded with
 twice the flow found one level up. This is the loop OpenCV runs internally (level ``L`` holds
-coordinates ``uv / 2**L``; same window, same termination criteria), so the result is the same
-as one multi-level call, while frame ``n + 1``'s pyramid, built for the forward and backward
-calls, is reused when ``n + 1`` becomes the reference frame.
+coordinates ``uv / 2**L``; same window, same termination criteria; a level where the point
+cannot be refined — window off the level, or too flat — is skipped, and only the
+full-resolution level sets the status), so the result equals one multi-level call (tested
+against it), while frame ``n + 1``'s pyramid, built for the forward and backward calls, is
+reused when ``n + 1`` becomes the reference frame.
 
 **Covariance.** The paper assigns the flow prediction a diagonal covariance with a
 pre-configured variance. We keep that as the floor and add the forward–backward error in
@@ -272,19 +274,18 @@ def _lk_coarse_to_fine(prev_pyr, next_pyr, uv, config: FlowConfig):
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.max_iterations,
                 config.epsilon)
     win = (config.window, config.window)
-    ok = np.ones(len(uv), dtype=bool)
     guess = None
-    err = None
     for level in range(n_level - 1, -1, -1):
         start = (uv * np.float32(0.5**level)).reshape(-1, 1, 2)
         init = start.copy() if guess is None else guess * np.float32(2.0)
-        found, status, err = cv2.calcOpticalFlowPyrLK(
+        # as inside OpenCV, a failure on a coarse level (window off the level, flat window)
+        # only skips that level's refinement; the status is the full-resolution level's
+        guess, status, err = cv2.calcOpticalFlowPyrLK(
             prev_pyr[level], next_pyr[level], start, init, winSize=win, maxLevel=0,
             criteria=criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
             minEigThreshold=config.min_eigen_threshold,
         )
-        ok &= status.reshape(-1).astype(bool)
-        guess = found.reshape(-1, 1, 2)
+    ok = status.reshape(-1).astype(bool)
     return guess.reshape(-1, 2).astype(float), ok, err.reshape(-1).astype(float)
 
 
