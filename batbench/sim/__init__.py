@@ -21,9 +21,12 @@ from batbench.sim.render import rasterize as rasterize
 from batbench.sim.render import render_frame as render_frame
 from batbench.sim.render import render_frames as render_frames
 from batbench.sim.render import render_view as render_view
+from batbench.sim.render import surface_depth_at as surface_depth_at
 from batbench.sim.rig import CAMERA_DIRECTIONS as CAMERA_DIRECTIONS
 from batbench.sim.rig import corridor_rig as corridor_rig
 from batbench.sim.rig import fit_focal as fit_focal
 from batbench.sim.sequence import SimulationConfig as SimulationConfig
+from batbench.sim.sequence import SimulationPlan as SimulationPlan
+from batbench.sim.sequence import prepare as prepare
 from batbench.sim.sequence import simulate as simulate
 from batbench.sim.sequence import simulate_observations as simulate_observations

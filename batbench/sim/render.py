@@ -17,11 +17,15 @@ straight between them). The 8-bit image is built from these buffers:
   0.15 DN most of the dark background reads exactly 0 (about 0.04% of its pixels read 1), which
   keeps lossless video small; the bat itself carries a few DN of noise.
 
-Visibility is decided on the buffers, and is the truth the rest of batbench is measured
+Visibility is the renderer's depth test, and the truth the rest of batbench is measured
 against: a marker is visible in a camera when it is in front of it, its projection falls in the
-image, and at its pixel (the pixel containing its projection) the surface is either absent, one
-of the triangles the marker is a vertex of (a joint marker sits on the membranes it spans), or
-no nearer than the marker itself minus :attr:`RenderConfig.depth_tolerance`.
+image, and the depth buffer *sampled at the marker's sub-pixel image position*
+(:func:`surface_depth_at`: the same triangles and the same ``1/z`` interpolation as
+:func:`rasterize`, evaluated at that point rather than at the nearest pixel centre, so the
+answer does not change with the image resolution) holds no surface nearer than the marker minus
+:attr:`RenderConfig.depth_tolerance`. The triangles a joint marker is a vertex of are left out
+for it: the marker sits on the membranes it spans, they cannot hide it. A marker that is drawn
+is drawn whole, on top of the surfaces.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ __all__ = [
     "View",
     "RenderedFrame",
     "rasterize",
+    "surface_depth_at",
     "render_view",
     "render_frame",
     "render_frames",
@@ -128,6 +133,88 @@ class RenderedFrame:
     uv: np.ndarray
 
 
+_INSIDE_EPS = -1e-9
+
+
+def _triangle_planes(uv, depth):
+    """Barycentric weights and ``1/z`` of projected triangles as affine functions of (u, v).
+
+    Parameters
+    ----------
+    uv : (T, 3, 2) ndarray
+        Corner pixels.
+    depth : (T, 3) array_like
+        Corner depths, metres.
+
+    Returns
+    -------
+    coef : (T, 3, 3) ndarray
+        ``coef[t, k] = (a, b, c)``: barycentric weight of corner ``k`` is ``a u + b v + c``.
+    zcoef : (T, 3) ndarray
+        ``1/z = zcoef[t, 0] u + zcoef[t, 1] v + zcoef[t, 2]`` (exact for pinhole projection).
+    ok : (T,) bool ndarray
+        Triangles that can be drawn: finite corners in front of the camera, non-zero area.
+    """
+    depth = np.asarray(depth, dtype=float)
+    ok = np.all(np.isfinite(uv), axis=(1, 2)) & np.all(depth > 0, axis=1)
+    ok &= np.all(np.isfinite(depth), axis=1)
+    a, b, c = uv[:, 0], uv[:, 1], uv[:, 2]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    ok &= np.abs(area) > 1e-12
+    safe = np.where(ok, area, 1.0)
+    corners = (np.nan_to_num(a), np.nan_to_num(b), np.nan_to_num(c))
+    coef = np.empty((len(uv), 3, 3))
+    for k in range(3):
+        p, q = corners[(k + 1) % 3], corners[(k + 2) % 3]
+        coef[:, k, 0] = (p[:, 1] - q[:, 1]) / safe
+        coef[:, k, 1] = (q[:, 0] - p[:, 0]) / safe
+        coef[:, k, 2] = (p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]) / safe
+    inv_depth = np.where(ok[:, None], 1.0 / np.where(ok[:, None], depth, 1.0), 0.0)
+    zcoef = np.einsum("tkj,tk->tj", coef, inv_depth)
+    return coef, zcoef, ok
+
+
+def surface_depth_at(uv, depth, points, *, ignore=None):
+    """Depth of the nearest triangle at sub-pixel image positions (a z-buffer sample).
+
+    The same interpolation as :func:`rasterize`, evaluated exactly at ``points`` instead of at
+    pixel centres, so the answer does not depend on the image resolution.
+
+    Parameters
+    ----------
+    uv : (T, 3, 2) array_like
+        Projected triangle corners, px.
+    depth : (T, 3) array_like
+        Corner depths, metres.
+    points : (M, 2) array_like
+        Image positions, px.
+    ignore : (M, T) bool array_like, optional
+        Triangles to leave out for each point (a marker's own membranes).
+
+    Returns
+    -------
+    depth : (M,) ndarray
+        Metres; ``inf`` where no (other) triangle covers the point.
+    triangle : (M,) int ndarray
+        The nearest triangle, -1 for none.
+    """
+    uv = np.asarray(uv, dtype=float)
+    points = np.asarray(points, dtype=float)
+    coef, zcoef, ok = _triangle_planes(uv, depth)
+    homog = np.concatenate([points, np.ones((len(points), 1))], axis=-1)     # (M, 3)
+    bary = np.einsum("tkj,mj->mtk", coef, homog)                             # (M, T, 3)
+    inside = np.all(bary >= _INSIDE_EPS, axis=-1) & ok
+    if ignore is not None:
+        inside &= ~np.asarray(ignore, dtype=bool)
+    iz = np.where(inside, homog @ zcoef.T, 0.0)                              # (M, T)
+    best = np.argmax(iz, axis=1)
+    top = iz[np.arange(len(points)), best]
+    with np.errstate(divide="ignore"):
+        found = top > 0
+        return (np.where(found, 1.0 / np.where(found, top, 1.0), np.inf),
+                np.where(found, best, -1))
+
+
 def rasterize(uv, depth, size, *, chunk: int = 2_000_000):
     """Z-buffer rasterisation of triangles given by their projected corners.
 
@@ -153,14 +240,9 @@ def rasterize(uv, depth, size, *, chunk: int = 2_000_000):
     """
     w, h = int(size[0]), int(size[1])
     uv = np.asarray(uv, dtype=float)
-    depth = np.asarray(depth, dtype=float)
     inv = np.full(w * h, 0.0)
     tri_buf = np.full(w * h, -1, dtype=np.int32)
-    ok = np.all(np.isfinite(uv), axis=(1, 2)) & np.all(depth > 0, axis=1)
-    ok &= np.all(np.isfinite(depth), axis=1)
-    a, b, c = uv[:, 0], uv[:, 1], uv[:, 2]
-    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    ok &= np.abs(area) > 1e-12
+    coef, zcoef, ok = _triangle_planes(uv, depth)
     u0 = np.clip(np.ceil(np.nanmin(uv[..., 0], axis=1, initial=np.inf, where=ok[:, None])), 0, w)
     u1 = np.clip(np.floor(np.nanmax(uv[..., 0], axis=1, initial=-np.inf, where=ok[:, None])),
                  -1, w - 1)
@@ -173,18 +255,7 @@ def rasterize(uv, depth, size, *, chunk: int = 2_000_000):
     index = np.flatnonzero(count)
     if not index.size:
         return np.full((h, w), np.inf, np.float32), tri_buf.reshape(h, w)
-    # barycentric weights and 1/z as affine functions of (u, v): coefficient arrays (T, 3)
-    safe = np.where(ok, area, 1.0)
-    corners = (a, b, c)
-    coef = np.empty((len(uv), 3, 3))                    # [triangle, corner, (cu, cv, c0)]
-    for k in range(3):
-        p, q = corners[(k + 1) % 3], corners[(k + 2) % 3]
-        coef[:, k, 0] = (p[:, 1] - q[:, 1]) / safe
-        coef[:, k, 1] = (q[:, 0] - p[:, 0]) / safe
-        coef[:, k, 2] = (p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]) / safe
-    inv_depth = np.where(ok[:, None], 1.0 / np.where(ok[:, None], depth, 1.0), 0.0)
-    zcoef = np.einsum("tkj,tk->tj", coef, inv_depth)     # (T, 3)
-    eps = -1e-9
+    eps = _INSIDE_EPS
     kept_pix, kept_inv, kept_tri = [], [], []
     bounds = np.cumsum(count[index])
     start = 0
@@ -328,18 +399,16 @@ def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camer
     vert_depth = camera.depth(vertices)
     depth_buf, tri_buf = rasterize(vert_uv[triangles], vert_depth[triangles], camera.size)
 
-    # ---- visibility on the buffers
+    # ---- visibility: the depth test at each marker's image position
     uv = camera.project(marker_xyz)
     z = camera.depth(marker_xyz)
     with np.errstate(invalid="ignore"):
         in_image = ((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5)
                     & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5) & (z > 0))
-    pu = np.clip(np.where(in_image, np.rint(uv[:, 0]), 0), 0, w - 1).astype(np.int64)
-    pv = np.clip(np.where(in_image, np.rint(uv[:, 1]), 0), 0, h - 1).astype(np.int64)
-    surface = tri_buf[pv, pu]
-    own = (surface >= 0) & (triangles[np.maximum(surface, 0)] == marker_vertex[:, None]).any(-1)
-    unobstructed = (surface < 0) | own | (z <= depth_buf[pv, pu] + config.depth_tolerance)
-    visible = in_image & unobstructed
+    own = (triangles[None, :, :] == marker_vertex[:, None, None]).any(axis=-1)     # (M, T)
+    surface, _ = surface_depth_at(vert_uv[triangles], vert_depth[triangles],
+                                  np.where(in_image[:, None], uv, 0.0), ignore=own)
+    visible = in_image & (z <= surface + config.depth_tolerance)
 
     # ---- image
     shade = _triangle_shade(vertices, triangles, np.asarray(part), camera.center, config)
@@ -395,6 +464,17 @@ def render_frames(model, q, rig, *, config: RenderConfig | None = None, rng=None
 
 
 def frame_generators(rng, n_frames: int) -> list[np.random.Generator]:
-    """One independent generator per frame, spawned from ``rng`` (Generator, seed or None)."""
-    root = np.random.default_rng(rng)
-    return list(root.spawn(int(n_frames)))
+    """One independent generator per frame.
+
+    ``rng`` may be a seed (int), a ``numpy.random.SeedSequence`` or ``None`` (fresh entropy):
+    frame ``f`` then draws from the child ``f`` of that seed sequence, computed without changing
+    it, so the same seed always gives the same frames. A ``Generator`` is spawned from (which
+    advances it).
+    """
+    n_frames = int(n_frames)
+    if isinstance(rng, np.random.Generator):
+        return list(rng.spawn(n_frames))
+    root = rng if isinstance(rng, np.random.SeedSequence) else np.random.SeedSequence(rng)
+    return [np.random.default_rng(np.random.SeedSequence(root.entropy,
+                                                         spawn_key=(*root.spawn_key, f)))
+            for f in range(n_frames)]

@@ -24,7 +24,7 @@ CAMERA_DIRECTIONS: tuple[tuple[float, float], ...] = (
     (60.0, 40.0),       # above, left side, a little ahead
     (-125.0, 35.0),     # above, right side, behind
     (-55.0, -35.0),     # below, right side, ahead
-    (10.0, 55.0),       # front, above
+    (-20.0, 50.0),      # front, above
     (150.0, -20.0),     # behind, left, below
     (-90.0, 70.0),      # almost overhead, right
     (100.0, 10.0),      # side, left, level

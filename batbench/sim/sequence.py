@@ -39,7 +39,7 @@ from batbench.sim.kinematics import FlightConfig, wingbeat
 from batbench.sim.render import RenderConfig, render_frames
 from batbench.sim.rig import corridor_rig
 
-__all__ = ["SimulationConfig", "simulate", "simulate_observations"]
+__all__ = ["SimulationConfig", "SimulationPlan", "prepare", "simulate", "simulate_observations"]
 
 
 @dataclass(frozen=True)
@@ -157,6 +157,49 @@ def simulate_observations(uv, visible, *, sigma: float, miss_rate: float, rng):
     return observed, obs_sigma, source
 
 
+@dataclass(frozen=True)
+class SimulationPlan:
+    """What :func:`simulate` renders, before rendering: model, flight, rig and noise seeds.
+
+    Attributes
+    ----------
+    config : SimulationConfig
+    model : ArticulatedModel
+    flight : Flight
+        Poses ``q (n_frames, n_q)`` and the realised flight configuration.
+    rig : CameraRig
+    render_seed, observation_seed, click_seed : numpy.random.SeedSequence
+        Seeds of the sensor noise (per frame: ``render_frames(..., rng=render_seed)``), of the
+        observation noise and misses, and of the clicks.
+    """
+
+    config: SimulationConfig
+    model: object
+    flight: object
+    rig: object
+    render_seed: np.random.SeedSequence
+    observation_seed: np.random.SeedSequence
+    click_seed: np.random.SeedSequence
+
+
+def prepare(config: SimulationConfig | None = None) -> SimulationPlan:
+    """Flight and rig of a simulation, deterministic in ``config.seed`` (no rendering).
+
+    ``SeedSequence(config.seed)`` has five children: flight variation, camera placement, sensor
+    noise, observation noise and clicks. The rig frames every marker of every frame.
+    """
+    config = SimulationConfig() if config is None else config
+    model = load(config.model)
+    s_flight, s_rig, s_render, s_obs, s_click = np.random.SeedSequence(config.seed).spawn(5)
+    flight = wingbeat(model, config.n_frames, config=config.flight,
+                      rng=np.random.default_rng(s_flight) if config.vary else None)
+    rig = corridor_rig(model.marker_positions(flight.q), n_camera=config.n_camera,
+                       size=config.size, distance=config.camera_distance,
+                       distortion=config.distortion, rng=np.random.default_rng(s_rig))
+    return SimulationPlan(config=config, model=model, flight=flight, rig=rig,
+                          render_seed=s_render, observation_seed=s_obs, click_seed=s_click)
+
+
 def simulate(out, config: SimulationConfig | None = None, *, overwrite: bool = False,
              progress: bool = False) -> Path:
     """Simulate a flight and write it as a sequence folder.
@@ -184,17 +227,12 @@ def simulate(out, config: SimulationConfig | None = None, *, overwrite: bool = F
         raise SequenceError(f"{out}: folder exists and is not empty (remove it or pass "
                             "overwrite=True / --overwrite)")
     out.parent.mkdir(parents=True, exist_ok=True)
-    model = load(config.model)
-    seeds = np.random.SeedSequence(config.seed).spawn(5)
-    gen_flight, gen_rig, gen_render, gen_obs, gen_click = (np.random.default_rng(s)
-                                                           for s in seeds)
-    flight = wingbeat(model, config.n_frames, config=config.flight,
-                      rng=gen_flight if config.vary else None)
+    plan = prepare(config)
+    model, flight, rig = plan.model, plan.flight, plan.rig
     fps = flight.config.fps
     marker_xyz = model.marker_positions(flight.q)
-    rig = corridor_rig(marker_xyz, n_camera=config.n_camera, size=config.size,
-                       distance=config.camera_distance, distortion=config.distortion,
-                       rng=gen_rig)
+    gen_obs = np.random.default_rng(plan.observation_seed)
+    gen_click = np.random.default_rng(plan.click_seed)
     n_frames, n_cam, n_marker = config.n_frames, len(rig), model.n_marker
     names = list(rig.names)
     video_names = [f"{c}.mkv" if config.video == "mkv" else c for c in names]
@@ -203,7 +241,8 @@ def simulate(out, config: SimulationConfig | None = None, *, overwrite: bool = F
     try:
         visible = np.zeros((n_frames, n_cam, n_marker), dtype=bool)
         uv = np.zeros((n_frames, n_cam, n_marker, 2))
-        frames = render_frames(model, flight.q, rig, config=config.render, rng=gen_render)
+        frames = render_frames(model, flight.q, rig, config=config.render,
+                               rng=plan.render_seed)
         bar = tqdm(frames, total=n_frames, desc=f"simulate {out.name}", unit="frame",
                    disable=not progress)
         if config.video == "mkv":
