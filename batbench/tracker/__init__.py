@@ -1,1 +1,9 @@
-"""tracker layer (see DESIGN.md)."""
+"""Orchestration: the stepwise Tracker, its configuration, initialisation and dynamics."""
+
+from batbench.tracker.config import ProcessNoise, TrackerConfig
+from batbench.tracker.dynamics import StateLayout, estimate_process_noise
+from batbench.tracker.initialize import InitialFit, InitializationError, fit_initial_pose
+from batbench.tracker.tracker import Tracker, TrackerStateError
+
+__all__ = ["Tracker", "TrackerConfig", "ProcessNoise", "TrackerStateError", "StateLayout",
+           "InitialFit", "InitializationError", "fit_initial_pose", "estimate_process_noise"]

@@ -1,0 +1,151 @@
+"""Tracker configuration: one frozen value, saved as TOML text in every track file."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+
+import tomli_w
+
+from batbench.errors import InputError
+
+__all__ = ["TrackerConfig", "ProcessNoise", "DOF_GROUPS", "dof_group"]
+
+# Joint-name fragments -> process-noise group, checked in order.
+DOF_GROUPS = (
+    ("body_position", ("body_x", "body_y", "body_z")),
+    ("body_orientation", ("body_q",)),
+    ("shoulder", ("shoulder_",)),
+    ("elbow", ("elbow_",)),
+    ("wrist", ("wrist_",)),
+    ("thumb", ("thumb_",)),
+    ("digits", ("_d3_", "_d4_", "_d5_", "d3_", "d4_", "d5_")),
+    ("legs", ("hip_", "knee_")),
+)
+
+
+def dof_group(name: str) -> str:
+    """The process-noise group of a pose entry (``left_elbow_flexion`` -> ``"elbow"``)."""
+    for group, fragments in DOF_GROUPS:
+        if any(f in name for f in fragments):
+            return group
+    return "other"
+
+
+@dataclass(frozen=True)
+class ProcessNoise:
+    """Acceleration noise per group of DOF (paper eq. 7), as a continuous white-noise density.
+
+    Each value ``sigma`` is the square root of the spectral density of the acceleration: over one
+    step ``dt`` the velocity variance grows by ``sigma**2 * dt``. Units: m s^-1.5 for the body
+    position, s^-1.5 for quaternion entries, rad s^-1.5 for joint angles. The defaults were
+    estimated with :func:`batbench.tracker.estimate_process_noise` from simulated flights of
+    seeds other than the ones tests use (see ``benchmarks/estimate_process_noise.py``), rounded up.
+    """
+
+    body_position: float = 3.0
+    body_orientation: float = 20.0
+    shoulder: float = 600.0
+    elbow: float = 600.0
+    wrist: float = 900.0
+    thumb: float = 300.0
+    digits: float = 900.0
+    legs: float = 300.0
+    other: float = 300.0
+    scale: float = 1e-4          # the size factor: a near-constant state (random walk, s^-0.5)
+
+    def for_dof(self, name: str) -> float:
+        return getattr(self, dof_group(name))
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Everything that decides what the tracker does; frozen, saved with every track.
+
+    Attributes
+    ----------
+    dynamics : {"constant_velocity", "constant_acceleration"}
+        State model of eq. 7 (the second adds accelerations to the state).
+    process_noise : ProcessNoise
+    estimate_scale : bool
+        Estimate an overall size factor of the animal at initialisation and hold it as a
+        near-constant state.
+    marker_sigma_px : float
+        Standard deviation of a measurement (px) where the source gives none; also a floor.
+    click_sigma_px : float
+        Standard deviation of an initialisation click without its own sigma (px).
+    correction_sigma_px : float
+        Standard deviation of a user correction without its own sigma (px).
+    joint_prior_std : float
+        Prior standard deviation (rad) of joint angles at initialisation.
+    initial_velocity_std : tuple of float
+        Prior standard deviation of the velocities at initialisation: (body position m/s,
+        quaternion 1/s, joint angles rad/s).
+    occlusion : {"drop", "keep"}
+        ``"drop"``: markers the mesh predicts hidden are not measured (paper §3.4).
+    outlier_gate : float
+        A measurement whose Mahalanobis distance to its prediction exceeds this (chi-square with
+        2 dof, as a probability threshold ``1 - p``) is rejected and counted.
+    divergence_probability : float
+        A frame whose NIS exceeds the chi-square quantile of this probability is flagged as
+        diverged in the Dataset and reported.
+    sigma_alpha, sigma_beta, sigma_kappa : float
+        Scaled unscented transform parameters (see ``batbench.filtering``). The sigma points
+        lie ``alpha * sqrt(n_state + kappa)`` standard deviations from the mean: with 107 states
+        and alpha = 1 that is 10 sigma, far into the nonlinearity of the kinematics (a weakly
+        determined joint with 10 degrees of spread would be sampled at 100 degrees). alpha = 0.3
+        puts them at about 3 sigma; its negative zeroth weight is applied as a Cholesky downdate.
+    blas_threads : int
+        BLAS threads while tracking (scoped with threadpoolctl, restored afterwards). The
+        filter's matrices are about 100 x 100, too small for threads to pay: on a shared
+        2-core machine one thread was 4.6 times faster. 0 leaves the setting alone.
+    min_markers_init : int
+        ``initialize()`` without a frame takes the first frame with at least this many markers
+        seen in two or more cameras.
+    allow_unobserved : bool
+        Let the prior decide joints the initial clicks do not determine instead of raising.
+    """
+
+    dynamics: str = "constant_velocity"
+    process_noise: ProcessNoise = field(default_factory=ProcessNoise)
+    estimate_scale: bool = True
+    marker_sigma_px: float = 0.5
+    click_sigma_px: float = 1.5
+    correction_sigma_px: float = 1.0
+    joint_prior_std: float = 1.0
+    initial_velocity_std: tuple[float, float, float] = (3.0, 10.0, 30.0)
+    occlusion: str = "drop"
+    outlier_gate: float = 1e-6
+    divergence_probability: float = 0.9999
+    sigma_alpha: float = 0.3
+    sigma_beta: float = 2.0
+    sigma_kappa: float = 0.0
+    blas_threads: int = 1
+    min_markers_init: int = 20
+    allow_unobserved: bool = False
+
+    def __post_init__(self):
+        if self.dynamics not in ("constant_velocity", "constant_acceleration"):
+            raise InputError(f"TrackerConfig.dynamics must be 'constant_velocity' or "
+                             f"'constant_acceleration', got {self.dynamics!r}")
+        if self.occlusion not in ("drop", "keep"):
+            raise InputError(f"TrackerConfig.occlusion must be 'drop' or 'keep', "
+                             f"got {self.occlusion!r}")
+        for name in ("marker_sigma_px", "click_sigma_px", "correction_sigma_px"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"TrackerConfig.{name} must be positive pixels")
+
+    def to_toml(self) -> str:
+        """The configuration as TOML text (stored in the track file's ``config`` attribute)."""
+        data = dataclasses.asdict(self)
+        data["initial_velocity_std"] = list(self.initial_velocity_std)
+        return tomli_w.dumps(data)
+
+    @classmethod
+    def from_toml(cls, text: str) -> TrackerConfig:
+        data = tomllib.loads(text)
+        noise = ProcessNoise(**data.pop("process_noise", {}))
+        if "initial_velocity_std" in data:
+            data["initial_velocity_std"] = tuple(data["initial_velocity_std"])
+        return cls(process_noise=noise, **data)

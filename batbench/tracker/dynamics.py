@@ -1,0 +1,196 @@
+"""State layout, the transition of eq. 7, process noise and the quaternion constraint.
+
+The filter state is ``[q, dq/dt, (d2q/dt2), (scale)]``: the pose, its rate of change (and its
+acceleration for the constant-acceleration model), and optionally the animal's size factor held
+as a near-constant state (paper §3.3.1: ``q_{n+1} = q_n + n`` with a small variance ``n``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from batbench.filtering import Gaussian
+
+__all__ = ["StateLayout", "transition_matrix", "chol_process_noise", "QuaternionConstraint",
+           "estimate_process_noise"]
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Where each part of the filter state lives.
+
+    Attributes
+    ----------
+    n_q : int
+        Length of the pose vector.
+    order : int
+        1 for constant velocity (q, v), 2 for constant acceleration (q, v, a).
+    has_scale : bool
+    """
+
+    n_q: int
+    order: int = 1
+    has_scale: bool = True
+
+    @property
+    def n_state(self) -> int:
+        return self.n_q * (self.order + 1) + int(self.has_scale)
+
+    @property
+    def q(self) -> slice:
+        return slice(0, self.n_q)
+
+    @property
+    def velocity(self) -> slice:
+        return slice(self.n_q, 2 * self.n_q)
+
+    @property
+    def quaternion(self) -> slice:
+        return slice(3, 7)
+
+    @property
+    def scale_index(self) -> int | None:
+        return self.n_state - 1 if self.has_scale else None
+
+    def names(self, dof_names) -> list[str]:
+        """State entry names: dofs, ``d_<dof>`` rates, ``dd_<dof>`` accelerations, ``scale``."""
+        names = list(dof_names) + [f"d_{n}" for n in dof_names]
+        if self.order == 2:
+            names += [f"dd_{n}" for n in dof_names]
+        if self.has_scale:
+            names.append("scale")
+        return names
+
+    def scale_of(self, x):
+        """Size factor of states ``(..., n_state)``, or None when not estimated."""
+        return x[..., self.scale_index] if self.has_scale else None
+
+
+def transition_matrix(layout: StateLayout, dt: float) -> np.ndarray:
+    """Linear transition ``F (n_state, n_state)`` of the constant-velocity/acceleration model."""
+    n = layout.n_q
+    F = np.eye(layout.n_state)
+    F[:n, n:2 * n] = dt * np.eye(n)
+    if layout.order == 2:
+        F[:n, 2 * n:3 * n] = 0.5 * dt**2 * np.eye(n)
+        F[n:2 * n, 2 * n:3 * n] = dt * np.eye(n)
+    return F
+
+
+def chol_process_noise(layout: StateLayout, dt: float, sigma_per_dof, scale_sigma=0.0):
+    """Lower factor of the process noise of continuous white noise on the highest derivative.
+
+    For constant velocity and one DOF with density ``s**2`` the covariance of (q, v) over ``dt``
+    is ``s**2 [[dt^3/3, dt^2/2], [dt^2/2, dt]]``; its Cholesky factor is written in closed form.
+    The constant-acceleration model uses the 3x3 analogue (factored numerically: it is tiny).
+
+    Parameters
+    ----------
+    layout : StateLayout
+    dt : float
+        Time step, seconds.
+    sigma_per_dof : (n_q,) array_like
+        Square root of the acceleration (or jerk) density of each pose entry.
+    scale_sigma : float
+        Random-walk density of the size factor, per sqrt(second).
+
+    Returns
+    -------
+    (n_state, n_state) ndarray
+    """
+    n = layout.n_q
+    s = np.asarray(sigma_per_dof, dtype=float)
+    L = np.zeros((layout.n_state, layout.n_state))
+    idx = np.arange(n)
+    if layout.order == 1:
+        L[idx, idx] = s * np.sqrt(dt**3 / 3)
+        L[n + idx, idx] = s * np.sqrt(3.0) / 2 * np.sqrt(dt)
+        L[n + idx, n + idx] = s * np.sqrt(dt / 4)
+    else:
+        block = np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
+                          [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                          [dt**3 / 6, dt**2 / 2, dt]])
+        c = np.linalg.cholesky(block)
+        for i in range(3):
+            for j in range(i + 1):
+                L[i * n + idx, j * n + idx] = s * c[i, j]
+    if layout.has_scale:
+        L[-1, -1] = scale_sigma * np.sqrt(dt)
+    return L
+
+
+@dataclass(frozen=True)
+class QuaternionConstraint:
+    """Project a state onto the unit-quaternion constraint (mean and covariance).
+
+    The mean's quaternion is divided by its norm and its rate's radial part is removed. The
+    covariance is mapped by the Jacobian of that projection, ``J = (I - u u^T) / |q|`` on the
+    quaternion block (and ``I - u u^T`` on its rate), which makes it singular along ``u``; a small
+    radial standard deviation ``radial_std`` is kept so the factor stays positive definite (the
+    filter's factors must be, and FK ignores the quaternion's norm anyway). The new factor comes
+    from a QR decomposition of the mapped factor, never from forming the covariance.
+    """
+
+    layout: StateLayout
+    radial_std: float = 1e-4
+
+    def __call__(self, g: Gaussian) -> Gaussian:
+        qs = self.layout.quaternion
+        n = self.layout.n_q
+        mean = np.array(g.mean, dtype=float)
+        quat = mean[qs]
+        norm = np.linalg.norm(quat)
+        u = quat / norm
+        mean[qs] = u
+        vs = slice(qs.start + n, qs.stop + n)
+        mean[vs] -= u * (u @ mean[vs])
+        P_perp = np.eye(4) - np.outer(u, u)
+        S = np.array(g.chol_cov, dtype=float)
+        S[qs] = P_perp @ S[qs] / norm
+        S[vs] = P_perp @ S[vs]
+        extra = np.zeros((g.n_state, 2))
+        extra[qs, 0] = self.radial_std * u
+        extra[vs, 1] = self.radial_std * u
+        r = np.linalg.qr(np.concatenate([S, extra], axis=1).T, mode="r")
+        L = r.T
+        signs = np.where(np.diag(L) < 0, -1.0, 1.0)
+        return Gaussian(mean, L * signs)
+
+
+def estimate_process_noise(q_tracks, fps, dof_names, *, groups=True):
+    """Estimate the acceleration-noise density of each DOF (or group) from tracked flights.
+
+    Under the continuous white-noise-acceleration model the second difference of a pose entry,
+    ``q[k+1] - 2 q[k] + q[k-1]``, has variance ``(2/3) s**2 dt**3``; this inverts that relation
+    (the paper estimated M_a from 135 tracked flights).
+
+    Parameters
+    ----------
+    q_tracks : sequence of (n_frame, n_q) array_like
+        Tracked (or simulated) poses; NaN frames are skipped.
+    fps : float
+        Frame rate, frames per second.
+    dof_names : sequence of str
+    groups : bool
+        Return one value per process-noise group (the RMS of its DOFs) instead of per DOF.
+
+    Returns
+    -------
+    dict
+        ``{dof_or_group: s}`` in the units of :class:`ProcessNoise`.
+    """
+    from batbench.tracker.config import dof_group
+
+    dt = 1.0 / fps
+    second = [np.diff(np.asarray(q, float), n=2, axis=0) for q in q_tracks]
+    d2 = np.concatenate(second, axis=0)
+    var = np.nanmean(d2**2, axis=0)
+    s = np.sqrt(var * 3.0 / (2.0 * dt**3))
+    if not groups:
+        return dict(zip(dof_names, s, strict=True))
+    out: dict[str, list] = {}
+    for name, value in zip(dof_names, s, strict=True):
+        out.setdefault(dof_group(name), []).append(value)
+    return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in out.items()}

@@ -1,0 +1,348 @@
+"""Initialisation from clicks (paper §3.2, eq. 2–6): constrained fit with propagated covariance.
+
+The user clicks any subset of markers in any subset of cameras. We
+
+1. check the clicks: inside the image, and consistent across cameras (each click's distance to
+   the epipolar lines of the same marker's clicks in the other cameras). The constrained fit is
+   itself the optimal epipolar correction, so clicks are checked here rather than moved before
+   the fit: moving them would correlate their errors and make the propagated covariance wrong.
+2. fit the pose ``q*`` = argmin E(q; x) + λ C(q) with the Mahalanobis energy E of eq. 3 and the
+   unit-quaternion constraint C(q) = |q_quat|² − 1 (eq. 2). The optimiser works in a minimal
+   parametrisation (rotation vector about a starting orientation); the result is a unit quaternion.
+3. propagate the click covariance to the pose by the implicit-function theorem (eq. 4–6): the
+   stationarity conditions F(q̃, x) = [∇E + λ∇C; C] = 0 of the augmented problem q̃ = [q, λ] define
+   q̃(x), so dq̃/dx = −(∂F/∂q̃)⁻¹ ∂F/∂x, with the Hessian of the augmented problem ∂F/∂q̃ in its
+   Gauss–Newton form (exact at zero residual). The covariance is ``A M_x Aᵀ``.
+
+A weak Gaussian prior on the joint angles (and the scale) enters as pseudo-measurements, so its
+uncertainty propagates like the clicks': joints no click determines keep the prior's spread rather
+than a falsely small one. With ``allow_unobserved=False`` (default) such joints are an error that
+names the markers to click.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from batbench.cameras import epipolar_line, triangulate
+from batbench.errors import InputError, NumericalError
+from batbench.model.rotations import matrix_to_quat, quat_multiply, rotvec_to_quat
+
+__all__ = ["InitialFit", "InitializationError", "fit_initial_pose", "check_clicks",
+           "kabsch"]
+
+
+class InitializationError(InputError):
+    """Clicks that cannot initialise the tracker (too few, inconsistent, outside the image)."""
+
+
+@dataclass(frozen=True)
+class InitialFit:
+    """Result of :func:`fit_initial_pose`.
+
+    Attributes
+    ----------
+    q : (n_q,) ndarray
+        Fitted pose (unit quaternion).
+    scale : float
+        Fitted overall size factor (1 when not estimated).
+    cov : (n_q + 1, n_q + 1) ndarray
+        Covariance of ``[q, scale]`` propagated from the clicks and the prior (eq. 6). The
+        quaternion block is singular along the radial direction (the constraint).
+    residual_px : (n_camera, n_marker) ndarray
+        Reprojection error of each click at ``q``, pixels (NaN where not clicked).
+    rms_whitened : float
+        RMS of the click residuals divided by their sigma (about 1 for a good fit).
+    unobserved : tuple of str
+        Degrees of freedom left to the prior (empty unless ``allow_unobserved``).
+    """
+
+    q: np.ndarray
+    scale: float
+    cov: np.ndarray
+    residual_px: np.ndarray
+    rms_whitened: float
+    unobserved: tuple[str, ...]
+
+
+def kabsch(source, target):
+    """Rotation ``R`` and translation ``t`` minimising ``|R source + t - target|`` ((n, 3) each)."""
+    source, target = np.asarray(source, float), np.asarray(target, float)
+    cs, ct = source.mean(0), target.mean(0)
+    u, _, vt = np.linalg.svd((source - cs).T @ (target - ct))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return R, ct - R @ cs
+
+
+def check_clicks(rig, uv, sigma, marker_names, *, max_epipolar_sigma=8.0):
+    """Validate clicks; returns the epipolar distance of each click (px, NaN where unpaired).
+
+    Parameters
+    ----------
+    rig : CameraRig
+    uv : (n_camera, n_marker, 2) array_like
+        Clicks in OpenCV pixels, NaN = not clicked.
+    sigma : (n_camera, n_marker) array_like
+        Click standard deviations, pixels.
+    marker_names : sequence of str
+    max_epipolar_sigma : float
+        A click farther than this many (combined) sigmas from the epipolar line of the same
+        marker in another camera is an error (usually the wrong marker was clicked).
+
+    Raises
+    ------
+    InitializationError
+        Naming the camera, the marker and what is wrong.
+    """
+    uv = np.asarray(uv, dtype=float)
+    sigma = np.asarray(sigma, dtype=float)
+    n_cam, n_marker = uv.shape[:2]
+    if n_cam != len(rig):
+        raise InitializationError(f"clicks are given for {n_cam} cameras but the calibration has "
+                                  f"{len(rig)} ({', '.join(rig.names)})")
+    clicked = np.isfinite(uv).all(-1)
+    inside = rig.in_image(uv[None])[0] | ~clicked
+    if not inside.all():
+        c, m = np.argwhere(~inside)[0]
+        w, h = rig[int(c)].size
+        raise InitializationError(
+            f"click of marker {marker_names[m]!r} in camera {rig.names[c]!r} at "
+            f"({uv[c, m, 0]:.1f}, {uv[c, m, 1]:.1f}) px lies outside the {w}x{h} image; "
+            "clicks are OpenCV pixels (origin top-left, 0-based)")
+    bad_sigma = clicked & ~(np.isfinite(sigma) & (sigma > 0))
+    if bad_sigma.any():
+        c, m = np.argwhere(bad_sigma)[0]
+        raise InitializationError(f"click of marker {marker_names[m]!r} in camera "
+                                  f"{rig.names[c]!r} needs a positive sigma, got {sigma[c, m]}")
+    distance = np.full((n_cam, n_marker), np.nan)
+    for a in range(n_cam):
+        for b in range(n_cam):
+            both = clicked[a] & clicked[b]
+            if a == b or not both.any():
+                continue
+            line = epipolar_line(rig[a], rig[b], uv[a, both])          # in camera b
+            d = np.abs(np.einsum("nk,nk->n", line[:, :2], uv[b, both]) + line[:, 2])
+            d /= np.linalg.norm(line[:, :2], axis=1)
+            tol = max_epipolar_sigma * np.hypot(sigma[a, both], sigma[b, both])
+            if np.any(d > tol):
+                k = np.flatnonzero(both)[np.argmax(d - tol)]
+                raise InitializationError(
+                    f"click of marker {marker_names[k]!r} in camera {rig.names[b]!r} is "
+                    f"{d.max():.1f} px from the epipolar line of its click in camera "
+                    f"{rig.names[a]!r}; check that the same marker was clicked in both")
+            distance[b, both] = np.fmax(distance[b, both], d)
+    return distance
+
+
+def _whitened_projection(model, rig, q, scale):
+    """Projections ``(..., n_camera * n_marker * 2)`` of poses ``(..., n_q)`` and scales."""
+    xyz = model.marker_positions(q, scale=scale)
+    return rig.project(xyz)
+
+
+def _params_to_q(model, p, q_ref):
+    """Minimal parameters ``(..., 3 + 3 + n_joint [+1])`` -> poses ``(..., n_q)``."""
+    batch = p.shape[:-1]
+    q = np.empty((*batch, model.n_q))
+    q[..., :3] = p[..., :3]
+    q[..., 3:7] = quat_multiply(q_ref[3:7], rotvec_to_quat(p[..., 3:6]))
+    q[..., 7:] = p[..., 6:6 + model.n_q - 7]
+    return q
+
+
+def _fd_jacobian(fun, x, step):
+    """Central-difference Jacobian of a batched ``fun: (k, n) -> (k, m)`` at ``x (n,)``."""
+    n = x.size
+    pert = np.eye(n) * step
+    out = fun(np.concatenate([x + pert, x - pert]))
+    return ((out[:n] - out[n:]) / (2 * step[:, None])).T
+
+
+def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_std=1.0,
+                     scale_prior_std=0.2, q_guess=None, allow_unobserved=False,
+                     max_epipolar_sigma=8.0) -> InitialFit:
+    """Fit the model to clicks and propagate their covariance (paper eq. 2–6).
+
+    Parameters
+    ----------
+    model : ArticulatedModel
+    rig : CameraRig
+    uv : (n_camera, n_marker, 2) array_like
+        Clicked marker positions, OpenCV pixels, NaN = not clicked; markers in
+        ``model.marker_names`` order.
+    sigma : (n_camera, n_marker) array_like
+        Click standard deviation, pixels (the diagonal of M_x).
+    estimate_scale : bool
+        Fit an overall size factor of the animal as well (default True).
+    joint_prior_std : float
+        Standard deviation (rad) of the weak prior on every joint angle about the neutral pose.
+    scale_prior_std : float
+        Standard deviation of the prior on the scale about 1.
+    q_guess : (n_q,) array_like, optional
+        Starting pose; by default from the triangulated clicks (body pose by Kabsch).
+    allow_unobserved : bool
+        Let the prior decide joints that no click determines instead of raising.
+
+    Returns
+    -------
+    InitialFit
+    """
+    uv = np.asarray(uv, dtype=float)
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=float), uv.shape[:2])
+    names = model.marker_names
+    if uv.shape != (len(rig), model.n_marker, 2):
+        raise InitializationError(f"clicks must have shape (n_camera={len(rig)}, "
+                                  f"n_marker={model.n_marker}, 2); got {uv.shape}")
+    check_clicks(rig, uv, sigma, names, max_epipolar_sigma=max_epipolar_sigma)
+    clicked = np.isfinite(uv).all(-1)
+    views = clicked.sum(0)
+    xyz_tri = triangulate(rig, uv)                                     # (M, 3), NaN if < 2 views
+    n_joint = model.n_q - 7
+
+    # ---- starting pose: body by Kabsch on the body-rigid markers, joints neutral
+    if q_guess is None:
+        rigid = [names.index(n) for n in ("body_front", "body_rear", "left_shoulder",
+                                          "right_shoulder") if n in names]
+        ok = [i for i in rigid if views[i] >= 2]
+        if len(ok) < 3:
+            missing = [names[i] for i in rigid if views[i] < 2]
+            raise InitializationError(
+                "too few markers to initialise the body pose: at least three of body_front, "
+                "body_rear, left_shoulder, right_shoulder must be clicked in two or more cameras; "
+                f"missing: {', '.join(missing)} (views: "
+                + ", ".join(f"{names[i]}={views[i]}" for i in rigid) + ")")
+        neutral = model.neutral()
+        body_pts, _ = model.points_body(neutral)
+        ref = model.marker_positions(neutral)                         # neutral at origin
+        R, t = kabsch(ref[ok], xyz_tri[ok])
+        q0 = neutral.copy()
+        q0[:3] = t
+        q0[3:7] = matrix_to_quat(R)
+    else:
+        q0 = model.normalize(np.asarray(q_guess, dtype=float))
+
+    lo = np.concatenate([[-np.inf] * 6, model.limits[7:, 0]])
+    hi = np.concatenate([[np.inf] * 6, model.limits[7:, 1]])
+    p0 = np.concatenate([q0[:3], np.zeros(3), np.clip(q0[7:], lo[6:], hi[6:])])
+    if estimate_scale:
+        lo, hi = np.append(lo, 0.5), np.append(hi, 2.0)
+        p0 = np.append(p0, 1.0)
+    prior_std = np.full(n_joint, joint_prior_std)
+
+    def unpack(p):
+        q = _params_to_q(model, p, q0)
+        s = p[..., -1] if estimate_scale else None
+        return q, s
+
+    def residual_3d(p):                                               # (k, n) -> (k, m)
+        q, s = unpack(p)
+        diff = model.marker_positions(q, scale=s)[..., views >= 2, :] - xyz_tri[views >= 2]
+        prior = p[..., 6:6 + n_joint] / prior_std * 1e-3              # keeps free joints tame
+        return np.concatenate([diff.reshape(*p.shape[:-1], -1), prior], axis=-1)
+
+    w = (1.0 / sigma)[clicked]
+
+    def residual_2d(p):
+        q, s = unpack(p)
+        proj = _whitened_projection(model, rig, q, s)[..., clicked, :]
+        r = ((proj - uv[clicked]) * w[:, None]).reshape(*p.shape[:-1], -1)
+        prior = [p[..., 6:6 + n_joint] / prior_std]
+        if estimate_scale:
+            prior.append(((p[..., -1] - 1.0) / scale_prior_std)[..., None])
+        return np.concatenate([r, *prior], axis=-1)
+
+    step = np.full(p0.size, 1e-6)
+
+    def solve(fun, p_start):
+        return least_squares(
+            lambda p: fun(p[None])[0], p_start, bounds=(lo, hi), method="trf", x_scale="jac",
+            jac=lambda p: _fd_jacobian(fun, p, step), max_nfev=200, xtol=1e-12, ftol=1e-12)
+
+    p = solve(residual_3d, p0).x if q_guess is None else p0
+    fit = solve(residual_2d, p)
+    p = fit.x
+    q_star, s_star = unpack(p)
+    s_star = float(s_star) if estimate_scale else 1.0
+
+    # ---- covariance by the implicit-function theorem on the augmented problem (eq. 4–6)
+    n_q = model.n_q
+    pose = np.append(q_star, s_star)                                  # [q, scale]
+
+    def proj_pose(z):                                                 # (k, n_q + 1) -> (k, m)
+        return _whitened_projection(model, rig, z[..., :n_q], z[..., n_q])[..., clicked, :] \
+            .reshape(z.shape[0], -1)
+
+    J = _fd_jacobian(proj_pose, pose, np.full(pose.size, 1e-7))      # d(px)/d[q, s]
+    x_sigma = np.repeat(sigma[clicked], 2)
+    # prior pseudo-measurements: joint angles (and the scale) observed directly
+    prior_rows = np.zeros((n_joint + 1, n_q + 1))
+    prior_rows[np.arange(n_joint), 7 + np.arange(n_joint)] = 1.0
+    prior_rows[n_joint, n_q] = 1.0
+    prior_sigma = np.append(prior_std, scale_prior_std if estimate_scale else 1e-9)
+    J_all = np.concatenate([J, prior_rows])
+    W = 1.0 / np.concatenate([x_sigma, prior_sigma]) ** 2             # M_x^-1, diagonal
+    H = 2 * (J_all.T * W) @ J_all                                     # Gauss–Newton Hessian of E
+    grad_c = np.zeros(n_q + 1)
+    grad_c[3:7] = 2 * q_star[3:7]
+    r_all = np.concatenate([(proj_pose(pose[None])[0] - uv[clicked].ravel()),
+                            (pose[7:n_q] - 0.0), [s_star - 1.0]])
+    grad_e = 2 * (J_all.T * W) @ r_all
+    lam = -(grad_c @ grad_e) / (grad_c @ grad_c)
+    H[3:7, 3:7] += 2 * lam * np.eye(4)                                # λ ∂²C/∂q²
+    kkt = np.zeros((n_q + 2, n_q + 2))
+    kkt[:-1, :-1] = H
+    kkt[:-1, -1] = kkt[-1, :-1] = grad_c
+    dF_dx = np.zeros((n_q + 2, J_all.shape[0]))
+    dF_dx[:-1] = -2 * J_all.T * W                                     # ∂(∇E)/∂x
+    try:
+        A = -np.linalg.solve(kkt, dF_dx)[:-1]                         # dq̃/dx, q block
+    except np.linalg.LinAlgError as exc:
+        raise NumericalError("initialisation: the Hessian of the augmented problem is "
+                             "singular; click more markers") from exc
+    cov = (A / W) @ A.T                                               # A M_x Aᵀ
+
+    # ---- which DOFs the clicks alone do not determine
+    data_info = (J.T / x_sigma**2) @ J
+    joint_var_data = np.full(n_joint, np.inf)
+    diag = np.diag(data_info)[7:n_q]
+    joint_var_data[diag > 0] = 1.0 / diag[diag > 0]
+    # a DOF is unobserved when the clicks leave it nearly as uncertain as the prior
+    post_std = np.sqrt(np.maximum(np.diag(cov)[7:n_q], 0))
+    unobserved_idx = np.flatnonzero(post_std > 0.5 * prior_std)
+    unobserved = tuple(model.joint_names[i] for i in unobserved_idx)
+    if unobserved and not allow_unobserved:
+        needed = _markers_for(model, q_star, unobserved_idx, views)
+        if needed:
+            hint = f"click {', '.join(needed)} in at least two cameras"
+        else:
+            hint = ("every marker they move is clicked, so the pose itself leaves them "
+                    "ambiguous (a straight joint hides the rotation about its bone): "
+                    "initialise at another frame")
+        raise InitializationError(
+            "too few markers to initialise: the clicks do not determine "
+            f"{', '.join(unobserved)}; {hint} (or pass allow_unobserved=True to leave them "
+            "to the prior)")
+    if not estimate_scale:
+        cov[n_q, :] = cov[:, n_q] = 0.0
+    residual = np.full(uv.shape[:2], np.nan)
+    proj = model.marker_positions(q_star, scale=s_star)
+    res = np.linalg.norm(rig.project(proj) - uv, axis=-1)
+    residual[clicked] = res[clicked]
+    rms = float(np.sqrt(np.mean((res[clicked] / sigma[clicked]) ** 2) / 2))  # per coordinate
+    return InitialFit(q=q_star, scale=s_star, cov=cov, residual_px=residual,
+                      rms_whitened=rms, unobserved=unobserved)
+
+
+def _markers_for(model, q, joint_idx, views):
+    """Names (with their view counts) of markers whose position depends on the given joints."""
+    eps = 1e-5
+    base = model.marker_positions(q)
+    qs = np.repeat(q[None], len(joint_idx), 0)
+    qs[np.arange(len(joint_idx)), 7 + joint_idx] += eps
+    moved = np.linalg.norm(model.marker_positions(qs) - base, axis=-1) > 1e-9   # (k, M)
+    idx = np.flatnonzero(moved.any(0) & (views < 2))
+    return [f"{model.marker_names[i]} (seen in {views[i]})" for i in idx]

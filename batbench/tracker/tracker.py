@@ -1,0 +1,723 @@
+"""The stepwise Tracker: SR-UKF over the articulated model, its state kept in a track Dataset.
+
+One object, one flight. Its state is its Dataset (``tracker.ds``), filled frame by frame; the
+stepwise API (``initialize``, ``predict``, ``measure``, ``correct``, ``update``, ``step``, ``run``,
+``rewind``, ``smooth``, ``save``) is DESIGN.md's. In marker mode ``measure()`` takes the frame's
+2D observations (imported from DLTdv, clicked, or simulated); the image mode adds optical flow
+and corner refinement on top of the same object.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+from scipy import stats
+from threadpoolctl import threadpool_limits
+from tqdm.auto import tqdm
+
+from batbench import schema
+from batbench.errors import InputError
+from batbench.filtering import (
+    Gaussian,
+    PredictionRecord,
+    ScaledUnscentedTransform,
+    predict_with_record,
+    update,
+)
+from batbench.filtering import smooth as rts_smooth
+from batbench.model import load as load_model
+from batbench.model.rotations import quat_to_euler
+from batbench.schema import Source
+from batbench.tracker.config import TrackerConfig
+from batbench.tracker.dynamics import (
+    QuaternionConstraint,
+    StateLayout,
+    chol_process_noise,
+    transition_matrix,
+)
+from batbench.tracker.initialize import InitializationError, fit_initial_pose
+from batbench.visibility import marker_visibility
+
+__all__ = ["Tracker", "TrackerStateError"]
+
+
+class TrackerStateError(InputError):
+    """A stepwise call made out of order (e.g. ``update()`` before ``predict()``)."""
+
+
+@dataclass(frozen=True)
+class _Correction:
+    frame: int
+    camera: int
+    marker: int
+    uv: tuple[float, float]
+    sigma: float
+    snapped: bool
+
+
+class _MeasurementModel:
+    """Batched h(x): states ``(k, n_state)`` -> pixels ``(k, n_camera * n_marker * 2)``.
+
+    Remembers its last input and output: the update evaluates it on the same sigma points the
+    prediction statistics were computed from, and an identical input gives an identical output.
+    """
+
+    def __init__(self, model, rig, layout):
+        self.model, self.rig, self.layout = model, rig, layout
+        self._last = None
+
+    def pixels(self, x):
+        x = np.asarray(x, dtype=float)
+        if self._last is not None and self._last[0].shape == x.shape and np.array_equal(
+                self._last[0], x):
+            return self._last[1]
+        q = x[..., self.layout.q]
+        xyz = self.model.marker_positions(q, scale=self.layout.scale_of(x))
+        uv = self.rig.project(xyz)                                   # (k, C, M, 2)
+        self._last = (x.copy(), uv)
+        return uv
+
+    def __call__(self, x):
+        uv = self.pixels(x)
+        return uv.reshape(uv.shape[0], -1)
+
+
+class Tracker:
+    """Track an articulated animal through a multi-camera sequence.
+
+    Parameters
+    ----------
+    sequence : Sequence, optional
+        From :func:`batbench.io.open_sequence`: calibration, frame rate, observations, frames.
+    model : str or ArticulatedModel
+        Model name or object (default ``"bat52"``).
+    config : TrackerConfig, optional
+    rig : CameraRig, optional
+        Instead of ``sequence`` (with ``observations`` and ``fps``).
+    observations : xarray.Dataset, optional
+        Observations Dataset (``uv``, ``sigma``, ``source`` over frame, camera, marker);
+        markers may be any subset of the model's, cameras must match the rig.
+    fps : float, optional
+
+    Examples
+    --------
+    >>> tracker = Tracker(seq)                      # doctest: +SKIP
+    >>> tracker.initialize(frame=0)                 # doctest: +SKIP
+    >>> tracker.run()                               # doctest: +SKIP
+    >>> tracker.smooth().joint_angle.sel(angle="left_elbow_flexion")   # doctest: +SKIP
+    """
+
+    def __init__(self, sequence=None, model="bat52", config: TrackerConfig | None = None, *,
+                 rig=None, observations=None, fps=None, title=None):
+        self.model = load_model(model) if isinstance(model, str) else model
+        self.config = config or TrackerConfig()
+        self.sequence = sequence
+        if sequence is not None:
+            rig = sequence.rig if rig is None else rig
+            observations = sequence.observations if observations is None else observations
+            fps = sequence.fps if fps is None else fps
+            title = title or f"batbench track of {getattr(sequence, 'name', 'a sequence')}"
+        if rig is None or fps is None:
+            raise InputError("Tracker needs a sequence, or a rig and fps (and observations)")
+        self.rig, self.fps = rig, float(fps)
+        self.dt = 1.0 / self.fps
+        self.layout = StateLayout(self.model.n_q,
+                                  order=2 if self.config.dynamics == "constant_acceleration" else 1,
+                                  has_scale=self.config.estimate_scale)
+        self.scheme = ScaledUnscentedTransform(self.config.sigma_alpha, self.config.sigma_beta,
+                                               self.config.sigma_kappa)
+        self._h = _MeasurementModel(self.model, self.rig, self.layout)
+        self._F = transition_matrix(self.layout, self.dt)
+        sig = [self.config.process_noise.for_dof(n) for n in self.model.dof_names]
+        self._chol_q = chol_process_noise(self.layout, self.dt, sig,
+                                          self.config.process_noise.scale)
+        self._constraint = QuaternionConstraint(self.layout)
+        self._obs = self._align_observations(observations, sequence)
+        self._title = title or "batbench track"
+        self._allocate()
+        self._corrections: list[_Correction] = []
+        self._posteriors: dict[int, Gaussian] = {}
+        self._priors: dict[int, Gaussian] = {}
+        self._records: dict[int, PredictionRecord] = {}
+        self._index = None          # frame index of the latest posterior
+        self._init_index = None
+        self._stage = "new"
+        self._pending = None        # measurements of the frame being processed
+        self.smoothed: xr.Dataset | None = None
+        self.messages: list[str] = []
+
+    # ------------------------------------------------------------------ set-up
+    def _align_observations(self, obs, sequence):
+        """Observations as arrays in model-marker order: uv (F,C,M,2), sigma, source."""
+        M, C = self.model.n_marker, len(self.rig)
+        if obs is None:
+            n = getattr(sequence, "n_frames", None)
+            if n is None:
+                raise InputError("Tracker without observations needs a sequence with frames")
+            frames = np.arange(n)
+            uv = np.full((n, C, M, 2), np.nan)
+            return frames, uv, np.full((n, C, M), np.nan), np.zeros((n, C, M), np.int8)
+        cams = [str(c) for c in obs[schema.CAMERA].values]
+        if cams != list(self.rig.names):
+            raise InputError(f"the observations' cameras {cams} do not match the calibration's "
+                             f"{list(self.rig.names)} (same names, same order)")
+        markers = [str(m) for m in obs[schema.MARKER].values]
+        unknown = [m for m in markers if m not in self.model.marker_names]
+        if unknown:
+            raise InputError(f"observations name markers {unknown} that model "
+                             f"{self.model.name!r} does not have; map them with a marker map")
+        frames = np.asarray(obs[schema.FRAME].values)
+        n = frames.size
+        uv = np.full((n, C, M, 2), np.nan)
+        sigma = np.full((n, C, M), np.nan)
+        source = np.zeros((n, C, M), np.int8)
+        cols = [self.model.marker_names.index(m) for m in markers]
+        uv[:, :, cols] = obs["uv"].transpose(schema.FRAME, schema.CAMERA, schema.MARKER,
+                                             schema.UV_AXIS).values
+        if "sigma" in obs:
+            sigma[:, :, cols] = obs["sigma"].transpose(schema.FRAME, schema.CAMERA,
+                                                       schema.MARKER).values
+        if "source" in obs:
+            source[:, :, cols] = obs["source"].transpose(schema.FRAME, schema.CAMERA,
+                                                         schema.MARKER).values
+        seen = np.isfinite(uv).all(-1)
+        source[seen & (source == Source.NONE)] = Source.IMPORTED
+        sigma = np.where(seen & ~np.isfinite(sigma), self.config.marker_sigma_px, sigma)
+        self._click_obs = None
+        if "click_uv" in obs:
+            cuv = np.full((C, M, 2), np.nan)
+            csig = np.full((C, M), self.config.click_sigma_px)
+            cuv[:, cols] = obs["click_uv"].transpose(schema.CAMERA, schema.MARKER,
+                                                     schema.UV_AXIS).values
+            if "click_sigma" in obs:
+                csig[:, cols] = obs["click_sigma"].transpose(schema.CAMERA, schema.MARKER).values
+            self._click_obs = (int(obs.attrs.get("click_frame", frames[0])), cuv, csig)
+        return frames, uv, sigma, source
+
+    def _allocate(self):
+        frames = self._obs[0]
+        F, C, M = frames.size, len(self.rig), self.model.n_marker
+        n_x, n_q, n_a = self.layout.n_state, self.model.n_q, len(self.model.angle_names)
+        nan = np.nan
+
+        def full(shape, value=nan, dtype=float):
+            return np.full(shape, value, dtype=dtype)
+
+        v = schema.VARIABLES
+        data = {
+            "q": full((F, n_q)), "q_std": full((F, n_q)),
+            "state_mean": full((F, n_x)), "chol_cov": full((F, n_x, n_x)),
+            "joint_angle": full((F, n_a)), "joint_angle_std": full((F, n_a)),
+            "marker_xyz": full((F, M, 3)), "marker_xyz_std": full((F, M, 3)),
+            "observed_uv": full((F, C, M, 2)), "observed_sigma": full((F, C, M)),
+            "observed_source": full((F, C, M), 0, np.int8),
+            "predicted_uv": full((F, C, M, 2)), "predicted_uv_cov": full((F, C, M, 2, 2)),
+            "visible": full((F, C, M), 0, np.int8),
+            "reprojection_error": full((F, C, M)),
+            "nis": full(F), "n_measurements": full(F, 0, np.int32), "log_likelihood": full(F),
+            "diverged": full(F, 0, np.int8), "n_rejected": full(F, 0, np.int32),
+        }
+        self._arrays = data
+        ds_vars = {k: (v[k][0] if k in v else (schema.FRAME,), a) for k, a in data.items()}
+        coords = schema._coords(frames, self.fps, self.rig.names, self.model.marker_names)
+        coords[schema.DOF] = np.asarray(self.model.dof_names, dtype=str)
+        coords[schema.ANGLE] = np.asarray(self.model.angle_names, dtype=str)
+        coords[schema.XYZ_AXIS] = np.array(["x", "y", "z"], dtype=str)
+        names = np.asarray(self.layout.names(self.model.dof_names), dtype=str)
+        coords[schema.STATE] = names
+        coords[schema.STATE_COL] = names
+        coords[schema.UV_AXIS_COL] = np.array(["u", "v"], dtype=str)
+        attrs = schema.global_attrs(title=self._title, model=self.model.name, fps=self.fps,
+                                    config=self.config.to_toml(), smoothed=0,
+                                    state_layout=f"order={self.layout.order} "
+                                                 f"scale={int(self.layout.has_scale)}")
+        self._ds = schema.annotate(xr.Dataset(ds_vars, coords=coords, attrs=attrs))
+        self._ds["n_rejected"].attrs.update(long_name="measurements rejected by the outlier gate",
+                                            units="1")
+        for k, a in data.items():   # the Dataset must view the arrays we fill
+            assert np.shares_memory(self._ds[k].values, a), k
+
+    @property
+    def ds(self) -> xr.Dataset:
+        """The track Dataset (DESIGN.md contract), filled as tracking goes on."""
+        self._write_corrections(self._ds)
+        return self._ds
+
+    @property
+    def frame(self) -> int | None:
+        """Frame number of the latest posterior (None before initialisation)."""
+        return None if self._index is None else int(self._obs[0][self._index])
+
+    @property
+    def n_frames(self) -> int:
+        return int(self._obs[0].size)
+
+    def _frame_index(self, frame) -> int:
+        hits = np.flatnonzero(self._obs[0] == frame)
+        if hits.size == 0:
+            raise InputError(f"frame {frame} is not in this sequence (frames "
+                             f"{self._obs[0][0]}..{self._obs[0][-1]})")
+        return int(hits[0])
+
+    # ------------------------------------------------------------------ initialisation
+    def initialize(self, frame=None, clicks=None, *, sigma=None, q_guess=None):
+        """Fit the model to clicks at a frame and set the initial state (paper §3.2).
+
+        Parameters
+        ----------
+        frame : int, optional
+            Frame to start at. Default: the clicks' frame, or the first frame where at least
+            ``config.min_markers_init`` markers are seen by two or more cameras.
+        clicks : xarray.Dataset or (n_camera, n_marker, 2) array_like, optional
+            Clicked markers (OpenCV pixels, NaN = none): a Dataset with ``uv(camera, marker,
+            uv_axis)`` (or the observations layout with a frame axis), or an array in model
+            marker order. Default: the observations' ``click_uv``, else that frame's observations.
+        sigma : (n_camera, n_marker) array_like or float, optional
+            Click standard deviations, px (default ``config.click_sigma_px``).
+        q_guess : (n_q,) array_like, optional
+            Starting pose of the fit.
+
+        Returns
+        -------
+        InitialFit
+        """
+        with self._blas_limits():
+            return self._initialize(frame, clicks, sigma, q_guess)
+
+    def _initialize(self, frame, clicks, sigma, q_guess):
+        uv, sig, index = self._resolve_clicks(frame, clicks, sigma)
+        for c in self._corrections:        # corrections made at the initial frame
+            if c.frame == index:
+                uv[c.camera, c.marker], sig[c.camera, c.marker] = c.uv, c.sigma
+        fit = fit_initial_pose(self.model, self.rig, uv, sig,
+                               estimate_scale=self.config.estimate_scale,
+                               joint_prior_std=self.config.joint_prior_std, q_guess=q_guess,
+                               allow_unobserved=self.config.allow_unobserved)
+        self._last_fit, self._init_clicks = fit, (index, uv, sig)
+        n_q, lay = self.model.n_q, self.layout
+        cov = np.zeros((lay.n_state, lay.n_state))
+        cov[:n_q, :n_q] = fit.cov[:n_q, :n_q]
+        u = fit.q[3:7]
+        cov[3:7, 3:7] += self._constraint.radial_std ** 2 * np.outer(u, u)
+        v_std = np.empty(n_q)
+        v_std[:3], v_std[3:7], v_std[7:] = self.config.initial_velocity_std
+        cov[lay.velocity, lay.velocity] = np.diag(v_std**2)
+        if lay.order == 2:
+            a_std = 10 * v_std / np.sqrt(self.dt)
+            sl = slice(2 * n_q, 3 * n_q)
+            cov[sl, sl] = np.diag(a_std**2)
+        mean = np.zeros(lay.n_state)
+        mean[:n_q] = fit.q
+        if lay.has_scale:
+            mean[-1] = fit.scale
+            cov[:n_q, -1] = cov[-1, :n_q] = fit.cov[:n_q, n_q]
+            cov[-1, -1] = fit.cov[n_q, n_q]
+        posterior = Gaussian.from_covariance(mean, cov)
+        self._clear_after(index - 1)
+        self._index = self._init_index = index
+        self._posteriors[index] = posterior
+        a = self._arrays
+        a["observed_uv"][index] = uv
+        a["observed_sigma"][index] = np.where(np.isfinite(uv[..., 0]), sig, np.nan)
+        a["observed_source"][index] = np.where(np.isfinite(uv[..., 0]), Source.USER,
+                                               Source.NONE)
+        a["visible"][index] = marker_visibility(self.model, fit.q, self.rig, scale=fit.scale)
+        self._write_posterior(index, posterior, uv)
+        self._stage = "updated"
+        return fit
+
+    def _resolve_clicks(self, frame, clicks, sigma):
+        C, M = len(self.rig), self.model.n_marker
+        frames, obs_uv, obs_sigma, _ = self._obs
+        if clicks is None:
+            if self._click_obs is not None and (frame is None or frame == self._click_obs[0]):
+                cf, uv, sig = self._click_obs
+                return uv.copy(), sig.copy(), self._frame_index(cf)
+            index = self._first_good_frame() if frame is None else self._frame_index(frame)
+            uv = obs_uv[index].copy()
+            sig = np.where(np.isfinite(obs_sigma[index]), obs_sigma[index],
+                           self.config.click_sigma_px)
+            return uv, sig, index
+        if isinstance(clicks, xr.Dataset):
+            ds = clicks
+            if schema.FRAME in ds["uv"].dims:
+                if frame is None:
+                    frame = int(ds[schema.FRAME].values[0])
+                ds = ds.sel({schema.FRAME: frame})
+            uv = np.full((C, M, 2), np.nan)
+            sig = np.full((C, M), self.config.click_sigma_px)
+            cams = [str(c) for c in ds[schema.CAMERA].values]
+            if cams != list(self.rig.names):
+                raise InitializationError(f"the clicks' cameras {cams} do not match the "
+                                          f"calibration's {list(self.rig.names)}")
+            markers = [str(m) for m in ds[schema.MARKER].values]
+            unknown = [m for m in markers if m not in self.model.marker_names]
+            if unknown:
+                raise InitializationError(f"clicks name unknown markers {unknown}")
+            cols = [self.model.marker_names.index(m) for m in markers]
+            uv[:, cols] = ds["uv"].transpose(schema.CAMERA, schema.MARKER, schema.UV_AXIS).values
+            if "sigma" in ds:
+                s = ds["sigma"].transpose(schema.CAMERA, schema.MARKER).values
+                sig[:, cols] = np.where(np.isfinite(s), s, self.config.click_sigma_px)
+        else:
+            uv = np.array(clicks, dtype=float)
+            if uv.shape != (C, M, 2):
+                raise InitializationError(f"clicks must be (n_camera={C}, n_marker={M}, 2) in "
+                                          f"model marker order; got {uv.shape}")
+            sig = np.full((C, M), self.config.click_sigma_px)
+        if sigma is not None:
+            sig = np.broadcast_to(np.asarray(sigma, float), (C, M)).copy()
+        index = self._frame_index(0 if frame is None and frames[0] == 0 else
+                                  (frames[0] if frame is None else frame))
+        return uv, sig, index
+
+    def _first_good_frame(self) -> int:
+        seen = np.isfinite(self._obs[1]).all(-1).sum(1) >= 2          # (F, M)
+        good = np.flatnonzero(seen.sum(1) >= self.config.min_markers_init)
+        if good.size == 0:
+            best = int(seen.sum(1).max()) if seen.size else 0
+            raise InitializationError(
+                f"no frame has {self.config.min_markers_init} markers seen in two or more "
+                f"cameras (the best has {best}); pass frame= and clicks=, or lower "
+                "TrackerConfig.min_markers_init")
+        return int(good[0])
+
+    # ------------------------------------------------------------------ the filter steps
+    def _require(self, *stages):
+        if self._stage not in stages:
+            order = "initialize() -> predict() -> measure() -> update()"
+            raise TrackerStateError(f"this call needs the tracker to be {' or '.join(stages)}; "
+                                    f"it is {self._stage} (order: {order})")
+
+    def predict(self):
+        """SR-UKF time update to the next frame; predicted markers and their covariance.
+
+        Returns
+        -------
+        Gaussian
+            The predicted state of the next frame.
+        """
+        self._require("updated")
+        if self._index + 1 >= self.n_frames:
+            raise TrackerStateError(f"frame {self.frame} is the last of the sequence")
+        i = self._index + 1
+        post = self._posteriors[self._index]
+        F = self._F
+        record = predict_with_record(post, lambda x: x @ F.T, self._chol_q, scheme=self.scheme)
+        self._records[self._index] = record
+        prior = record.predicted
+        self._priors[i] = prior
+        uv_mean, uv_cov = self._predicted_markers(prior)
+        self._arrays["predicted_uv"][i] = uv_mean
+        self._arrays["predicted_uv_cov"][i] = uv_cov
+        q = prior.mean[self.layout.q]
+        vis = marker_visibility(self.model, q, self.rig, scale=self.layout.scale_of(prior.mean),
+                                check_occlusion=self.config.occlusion == "drop")
+        self._arrays["visible"][i] = vis
+        self._pending = None
+        self._stage = "predicted"
+        return prior
+
+    def _predicted_markers(self, prior):
+        """Unscented mean ``(C, M, 2)`` and covariance ``(C, M, 2, 2)`` of the markers (px)."""
+        sp = self.scheme.sigma_points(prior)
+        uv = self._h.pixels(sp.points)                                # (k, C, M, 2)
+        mean = np.einsum("k,kcmd->cmd", sp.weights.mean, uv)
+        dev = uv - mean
+        cov = np.einsum("k,kcmd,kcme->cmde", sp.weights.covariance, dev, dev)
+        return mean, cov
+
+    def measure(self):
+        """Collect the measurements of the predicted frame (marker mode: its observations).
+
+        Markers predicted hidden (mesh rays, image bounds) are not measured; measurements far
+        from their prediction (``config.outlier_gate``) are rejected and counted; user
+        corrections of the frame replace observations and are never gated.
+
+        Returns
+        -------
+        (n_camera, n_marker, 2) ndarray
+            The measurements to be used (NaN = none), OpenCV pixels.
+        """
+        self._require("predicted", "measured")
+        i = self._index + 1
+        _, obs_uv, obs_sigma, obs_source = self._obs
+        uv = obs_uv[i].copy()
+        sigma = np.fmax(obs_sigma[i], self.config.marker_sigma_px)
+        source = obs_source[i].copy()
+        visible = self._arrays["visible"][i].astype(bool)
+        if self.config.occlusion == "drop":
+            uv[~visible] = np.nan
+        # outlier gate against the prediction
+        pred = self._arrays["predicted_uv"][i]
+        cov = self._arrays["predicted_uv_cov"][i] + np.eye(2) * (sigma**2)[..., None, None]
+        d = uv - pred
+        seen = np.isfinite(d).all(-1)
+        maha = np.full(seen.shape, np.nan)
+        if seen.any():
+            maha[seen] = np.einsum("nd,nd->n", d[seen],
+                                   np.linalg.solve(cov[seen], d[seen][..., None])[..., 0])
+        gate = stats.chi2.ppf(1 - self.config.outlier_gate, 2)
+        rejected = seen & (maha > gate)
+        uv[rejected] = np.nan
+        self._arrays["n_rejected"][i] = int(rejected.sum())
+        for c in self._corrections:
+            if c.frame == i:
+                uv[c.camera, c.marker], sigma[c.camera, c.marker] = c.uv, c.sigma
+                source[c.camera, c.marker] = Source.USER
+        present = np.isfinite(uv).all(-1)
+        source = np.where(present, source, Source.NONE).astype(np.int8)
+        self._pending = (uv, np.where(present, sigma, np.nan), source)
+        self._stage = "measured"
+        return uv
+
+    def update(self):
+        """SR-UKF measurement update with the quaternion projection; writes the frame.
+
+        Returns
+        -------
+        UpdateResult
+        """
+        self._require("measured")
+        i = self._index + 1
+        uv, sigma, source = self._pending
+        prior = self._priors[i]
+        z = uv.reshape(-1)
+        noise = np.repeat(np.nan_to_num(sigma, nan=1.0).reshape(-1), 2)
+        result = update(prior, z, self._h, noise, scheme=self.scheme, mask=np.isfinite(z),
+                        constraint=self._constraint)
+        post = result.posterior
+        self._posteriors[i] = post
+        self._index = i
+        a = self._arrays
+        a["observed_uv"][i], a["observed_sigma"][i], a["observed_source"][i] = uv, sigma, source
+        n = result.n_observed
+        a["n_measurements"][i] = n
+        a["nis"][i] = result.nis if n else np.nan
+        a["log_likelihood"][i] = result.log_likelihood if n else np.nan
+        if n and result.nis > stats.chi2.ppf(self.config.divergence_probability, n):
+            a["diverged"][i] = 1
+            self.messages.append(f"frame {self.frame}: innovation failed the gate "
+                                 f"(NIS {result.nis:.0f} for {n} measurements)")
+        else:
+            a["diverged"][i] = 0
+        self._write_posterior(i, post, uv)
+        self._stage = "updated"
+        return result
+
+    def step(self):
+        """predict + measure + update of one frame."""
+        with self._blas_limits():
+            self.predict()
+            self.measure()
+            return self.update()
+
+    def run(self, stop=None, *, progress=True):
+        """Track frame after frame until ``stop`` (a frame number, exclusive; default: the end).
+
+        Frames flagged as diverged are reported at the end (and in ``tracker.messages``).
+        """
+        if self._stage == "new":
+            self.initialize()
+        if self._stage in ("predicted", "measured"):
+            if self._stage == "predicted":
+                self.measure()
+            self.update()
+        last = self.n_frames if stop is None else self._frame_index(stop)
+        n_before = len(self.messages)
+        with self._blas_limits():
+            for _ in tqdm(range(self._index + 1, last), disable=not progress, desc="tracking",
+                          unit="frame"):
+                self.step()
+        new = self.messages[n_before:]
+        if new and progress:
+            tqdm.write(f"{len(new)} frame(s) failed the innovation gate: "
+                       + "; ".join(new[:5]) + (" ..." if len(new) > 5 else ""))
+        return self.ds
+
+    def _blas_limits(self):
+        if not self.config.blas_threads:
+            return contextlib.nullcontext()
+        return threadpool_limits(limits=self.config.blas_threads, user_api="blas")
+
+    # ------------------------------------------------------------------ corrections, rewind
+    def correct(self, camera, marker, uv, sigma=None, *, snap=True):
+        """A user's correction of one marker in one camera at the current frame (§3.6).
+
+        The correction is recorded (and saved with the track), replaces that marker's
+        measurement, and the frame's update is re-run from its prediction. In marker mode
+        without images there is nothing to snap to: ``snap`` is recorded as not applied.
+
+        Parameters
+        ----------
+        camera : str or int
+        marker : str or int
+        uv : (2,) array_like
+            OpenCV pixels.
+        sigma : float, optional
+            Pixels; default ``config.correction_sigma_px``.
+        snap : bool
+            Move the click to the nearest image corner (image mode only).
+        """
+        if self._stage == "new":
+            raise TrackerStateError("initialize() before correcting")
+        c = camera if isinstance(camera, int | np.integer) else self.rig.index(camera)
+        m = marker if isinstance(marker, int | np.integer) else self._marker_index(marker)
+        uv = np.asarray(uv, dtype=float)
+        cam = self.rig[int(c)]
+        if uv.shape != (2,) or not np.isfinite(uv).all() or not cam.in_image(uv[None])[0]:
+            raise InputError(f"correction of {self.model.marker_names[m]!r} in camera "
+                             f"{cam.name!r}: {uv} is not a point inside the "
+                             f"{cam.size[0]}x{cam.size[1]} image")
+        sigma = self.config.correction_sigma_px if sigma is None else float(sigma)
+        snapped = False
+        uv, snapped = self._snap(int(c), uv, snap)
+        target = self._index + 1 if self._stage in ("predicted", "measured") else self._index
+        self._corrections.append(_Correction(target, int(c), int(m), tuple(uv), sigma, snapped))
+        if target == self._init_index and self._stage == "updated":
+            index, clicks, sig = self._init_clicks
+            return self.initialize(frame=int(self._obs[0][index]), clicks=clicks, sigma=sig)
+        if self._stage == "updated":               # redo the frame from its prediction
+            self._index = target - 1
+            self._stage = "predicted"
+        self.measure()
+        return self.update()
+
+    def _snap(self, camera, uv, snap):
+        """Image mode snaps to a corner; marker mode has no image (returns the click)."""
+        return uv, False
+
+    def _marker_index(self, name):
+        try:
+            return self.model.marker_names.index(name)
+        except ValueError:
+            raise InputError(f"unknown marker {name!r}; markers are "
+                             f"{', '.join(self.model.marker_names)}") from None
+
+    def rewind(self, frame):
+        """Go back to the posterior of an earlier tracked frame; later frames become NaN.
+
+        Corrections are kept: those of later frames apply again when tracking gets there.
+        """
+        i = self._frame_index(frame)
+        if i not in self._posteriors:
+            raise TrackerStateError(f"frame {frame} has not been tracked")
+        self._clear_after(i)
+        self._index = i
+        self._stage = "updated"
+
+    def _clear_after(self, i):
+        for store in (self._posteriors, self._priors):
+            for k in [k for k in store if k > i]:
+                del store[k]
+        for k in [k for k in self._records if k >= i]:
+            del self._records[k]
+        a = self._arrays
+        for arr in a.values():
+            if arr.dtype.kind == "f":
+                arr[i + 1:] = np.nan
+            else:
+                arr[i + 1:] = 0
+        self.smoothed = None
+
+    # ------------------------------------------------------------------ outputs
+    def _moments(self, g: Gaussian):
+        """Angles (deg) and marker positions (m) with standard deviations, unscented."""
+        sp = self.scheme.sigma_points(g)
+        x = sp.points
+        q = x[:, self.layout.q]
+        wm, wc = sp.weights.mean, sp.weights.covariance
+        euler = quat_to_euler(q[:, 3:7])
+        ref = euler[0]
+        dev_e = (euler - ref + np.pi) % (2 * np.pi) - np.pi             # unwrap about point 0
+        mean_e = ref + wm @ dev_e
+        var_e = wc @ (dev_e - (mean_e - ref)) ** 2
+        joint_var = np.sum(g.chol_cov[7:self.model.n_q] ** 2, axis=1)
+        angle = np.concatenate([(mean_e + np.pi) % (2 * np.pi) - np.pi, g.mean[7:self.model.n_q]])
+        angle_std = np.sqrt(np.concatenate([var_e, joint_var]))
+        xyz = self.model.marker_positions(q, scale=self.layout.scale_of(x))
+        mean_x = np.einsum("k,kmd->md", wm, xyz)
+        var_x = np.einsum("k,kmd->md", wc, (xyz - mean_x) ** 2)
+        if (var_e < -1e-12).any() or (var_x < -1e-18).any():
+            raise InputError("negative unscented variance: use sigma_alpha=1 (the default) so "
+                             "that every covariance weight is positive")
+        return np.degrees(angle), np.degrees(angle_std), mean_x, np.sqrt(np.abs(var_x))
+
+    def _write_posterior(self, i, g: Gaussian, uv_used):
+        a = self._arrays
+        n_q = self.model.n_q
+        a["state_mean"][i] = g.mean
+        a["chol_cov"][i] = g.chol_cov
+        a["q"][i] = g.mean[:n_q]
+        a["q_std"][i] = np.sqrt(np.sum(g.chol_cov[:n_q] ** 2, axis=1))
+        ang, ang_std, xyz, xyz_std = self._moments(g)
+        a["joint_angle"][i], a["joint_angle_std"][i] = ang, ang_std
+        a["marker_xyz"][i], a["marker_xyz_std"][i] = xyz, xyz_std
+        proj = self.rig.project(self.model.marker_positions(
+            g.mean[:n_q], scale=self.layout.scale_of(g.mean)))
+        a["reprojection_error"][i] = np.linalg.norm(proj - uv_used, axis=-1)
+
+    def _write_corrections(self, ds):
+        n = len(self._corrections)
+        dim = "correction"
+        for name in [v for v in ds.data_vars if v.startswith("correction_")]:
+            del ds[name]
+        if not n:
+            return
+        c = self._corrections
+        ds["correction_frame"] = (dim, np.array([self._obs[0][k.frame] for k in c], np.int64),
+                                  {"long_name": "frame of a user correction"})
+        ds["correction_camera"] = (dim, np.array([self.rig.names[k.camera] for k in c], str),
+                                   {"long_name": "camera of a user correction"})
+        ds["correction_marker"] = (dim, np.array([self.model.marker_names[k.marker] for k in c],
+                                                 str), {"long_name": "marker corrected"})
+        ds["correction_uv"] = ((dim, schema.UV_AXIS), np.array([k.uv for k in c]),
+                               {"long_name": "corrected 2D position", "units": "pixel"})
+        ds["correction_sigma"] = (dim, np.array([k.sigma for k in c]),
+                                  {"long_name": "standard deviation of the correction",
+                                   "units": "pixel"})
+        ds["correction_snapped"] = (dim, np.array([int(k.snapped) for k in c], np.int8),
+                                    {"long_name": "snapped to an image corner (1) or not (0)",
+                                     "units": "1"})
+
+    def smooth(self) -> xr.Dataset:
+        """Unscented RTS smoothing of everything tracked since initialisation.
+
+        Returns
+        -------
+        xarray.Dataset
+            A copy of :attr:`ds` with smoothed estimates (attribute ``smoothed = 1``); also kept
+            as ``tracker.smoothed``.
+        """
+        if self._stage == "new" or self._index == self._init_index:
+            raise TrackerStateError("track at least two frames before smoothing")
+        if self._stage != "updated":
+            raise TrackerStateError("finish the frame (update()) before smoothing")
+        idx = list(range(self._init_index, self._index + 1))
+        posts = Gaussian.stack([self._posteriors[k] for k in idx])
+        records = PredictionRecord.stack([self._records[k] for k in idx[:-1]])
+        saved = {k: v.copy() for k, v in self._arrays.items()}
+        with self._blas_limits():
+            smoothed = rts_smooth(posts, records, constraint=self._constraint)
+            try:
+                for j, k in enumerate(idx):
+                    self._write_posterior(k, smoothed[j], self._arrays["observed_uv"][k])
+                out = self.ds.copy(deep=True)
+            finally:
+                for k, v in saved.items():
+                    self._arrays[k][...] = v
+        out.attrs["smoothed"] = 1
+        out.attrs["title"] = self._title + " (RTS smoothed)"
+        self.smoothed = out
+        return out
+
+    def save(self, path, *, smoothed=False):
+        """Write the track (or its smoothed version) to NetCDF atomically; returns the path."""
+        from batbench.io.track import save_track
+
+        if smoothed and self.smoothed is None:
+            raise TrackerStateError("smooth() before saving the smoothed track")
+        return save_track(self.smoothed if smoothed else self.ds, path)
