@@ -29,6 +29,8 @@ from batbench.io.sequence import open_sequence as open_sequence
 from batbench.io.sequence import read_netcdf as read_netcdf
 from batbench.io.sequence import write_netcdf as write_netcdf
 from batbench.io.sequence import write_sequence_toml as write_sequence_toml
+from batbench.io.track import open_track as open_track
+from batbench.io.track import save_track as save_track
 from batbench.io.video import ImageFolderFrames as ImageFolderFrames
 from batbench.io.video import VideoFrames as VideoFrames
 from batbench.io.video import VideoWriter as VideoWriter
