@@ -255,29 +255,35 @@ def rasterize(uv, depth, size, *, chunk: int = 2_000_000):
     index = np.flatnonzero(count)
     if not index.size:
         return np.full((h, w), np.inf, np.float32), tri_buf.reshape(h, w)
-    eps = _INSIDE_EPS
-    kept_pix, kept_inv, kept_tri = [], [], []
-    bounds = np.cumsum(count[index])
-    start = 0
-    while start < index.size:
-        base = bounds[start - 1] if start else 0
-        stop = int(np.searchsorted(bounds, base + chunk, side="right"))
-        stop = max(stop, start + 1)
-        sel = index[start:stop]
-        n = count[sel]
-        t = np.repeat(sel, n)
-        offsets = np.repeat(np.cumsum(n) - n, n)
-        local = np.arange(t.size) - offsets
-        bw_t = bw[t]
-        u = u0[t] + local % bw_t
-        v = v0[t] + local // bw_t
-        cf = coef[t]
-        inside = np.ones(t.size, dtype=bool)
+    # one span of pixel centres per (triangle, row): the three edge half-planes bound u
+    rows_t = np.repeat(index, bh[index])
+    rows_v = v0[rows_t] + (np.arange(rows_t.size) - np.repeat(np.cumsum(bh[index]) - bh[index],
+                                                                bh[index]))
+    lo, hi = u0[rows_t].copy(), u1[rows_t].copy()
+    empty = np.zeros(rows_t.size, dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
         for k in range(3):
-            inside &= cf[:, k, 0] * u + cf[:, k, 1] * v + cf[:, k, 2] >= eps
-        t, u, v = t[inside], u[inside], v[inside]
-        zc = zcoef[t]
-        iz = zc[:, 0] * u + zc[:, 1] * v + zc[:, 2]
+            a = coef[rows_t, k, 0]
+            rest = coef[rows_t, k, 1] * rows_v + coef[rows_t, k, 2] - _INSIDE_EPS
+            bound = -rest / a                          # a u + rest >= 0
+            lo = np.where(a > 0, np.maximum(lo, bound), lo)
+            hi = np.where(a < 0, np.minimum(hi, bound), hi)
+            empty |= (a == 0) & (rest < 0)
+    lo, hi = np.ceil(lo), np.floor(hi)
+    span = np.where(empty, 0, hi - lo + 1).clip(min=0).astype(np.int64)
+    keep = span > 0
+    rows_t, rows_v, lo, span = rows_t[keep], rows_v[keep], lo[keep], span[keep]
+    kept_pix, kept_inv, kept_tri = [], [], []
+    bounds = np.cumsum(span)
+    start = 0
+    while start < span.size:
+        base = bounds[start - 1] if start else 0
+        stop = max(int(np.searchsorted(bounds, base + chunk, side="right")), start + 1)
+        n = span[start:stop]
+        t = np.repeat(rows_t[start:stop], n)
+        v = np.repeat(rows_v[start:stop], n)
+        u = np.repeat(lo[start:stop], n) + (np.arange(t.size) - np.repeat(np.cumsum(n) - n, n))
+        iz = zcoef[t, 0] * u + zcoef[t, 1] * v + zcoef[t, 2]
         pix = v.astype(np.int64) * w + u.astype(np.int64)
         np.maximum.at(inv, pix, iz)
         kept_pix.append(pix)
@@ -289,9 +295,9 @@ def rasterize(uv, depth, size, *, chunk: int = 2_000_000):
     tri = np.concatenate(kept_tri)
     win = iz >= inv[pix]
     tri_buf[pix[win]] = tri[win]
-    with np.errstate(divide="ignore"):
-        depth_buf = np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.inf)
-    return depth_buf.astype(np.float32).reshape(h, w), tri_buf.reshape(h, w)
+    depth_buf = np.full(w * h, np.inf, dtype=np.float32)
+    depth_buf[pix[win]] = 1.0 / iz[win]
+    return depth_buf.reshape(h, w), tri_buf.reshape(h, w)
 
 
 def _triangle_shade(vertices, triangles, part, center, config: RenderConfig):
