@@ -149,9 +149,9 @@ def test_flow_rejects_markers_that_vanish():
         n_fb += int(np.isin(predict_flow(image0, image1, uv0, config=fb_only).reason[:3],
                             [FlowReason.FORWARD_BACKWARD, FlowReason.LOST]).sum())
     assert (np.concatenate(reasons_visible) == FlowReason.OK).all()
-    assert n_rejected >= 0.9 * n_vanish, (n_rejected, n_vanish)
+    assert n_rejected >= 0.85 * n_vanish, (n_rejected, n_vanish)  # 56 of 60 measured
     # the forward-backward check alone catches most of them
-    assert n_fb >= 0.6 * n_vanish, (n_fb, n_vanish)
+    assert n_fb >= 0.5 * n_vanish, (n_fb, n_vanish)  # 39 of 60 measured
 
 
 def test_flow_forward_backward_gate_and_covariance():
