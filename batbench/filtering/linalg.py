@@ -12,11 +12,12 @@ orthogonal transform to further columns: the "array" form of the Kalman update).
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import lapack, solve_triangular
+from scipy.linalg import blas, lapack
 
 from batbench.errors import FactorizationError
 
 __all__ = [
+    "solve_triangular",
     "check_nonsingular",
     "cholupdate",
     "condition_estimate",
@@ -26,6 +27,56 @@ __all__ = [
 
 _EPS = np.finfo(float).eps
 _BLOCK = 32  # block size of dtpqrt; 16 to 32 is fastest at the bat's sizes (benchmarks/)
+
+
+def solve_triangular(
+    factor: np.ndarray,
+    rhs: np.ndarray,
+    *,
+    lower: bool,
+    transpose: bool = False,
+    right: bool = False,
+) -> np.ndarray:
+    """Solve ``op(A) X = B`` (or ``X op(A) = B`` with ``right``) for triangular ``A``, by BLAS.
+
+    Calls ``dtrsv`` / ``dtrsm`` directly: LAPACK ``dtrtrs`` (behind
+    ``scipy.linalg.solve_triangular``) is threaded by OpenBLAS even for 3 x 3 systems and then
+    stalls for milliseconds on a busy machine, which dominates a small filter's step.
+
+    Parameters
+    ----------
+    factor : (n, n) ndarray
+        Triangular ``A`` (the other triangle is ignored).
+    rhs : (n,) or (n, k) ndarray, or (k, n) with ``right``
+        Right-hand side ``B``.
+    lower : bool
+        Whether ``A`` is lower triangular.
+    transpose : bool, default False
+        Use ``A^T`` instead of ``A``.
+    right : bool, default False
+        Solve ``X op(A) = B`` (``rhs`` must be 2-D).
+
+    Returns
+    -------
+    ndarray
+        ``X``, a new array of the shape of ``rhs``.
+
+    Examples
+    --------
+    >>> solve_triangular(np.array([[2.0, 0.0], [1.0, 1.0]]), np.array([2.0, 3.0]), lower=True)
+    array([1., 2.])
+    """
+    factor = np.asarray(factor, dtype=float)
+    rhs = np.asarray(rhs, dtype=float)
+    if not factor.flags.f_contiguous:  # a C-ordered A is a Fortran-ordered A^T
+        factor, lower, transpose = factor.T, not lower, not transpose
+    if rhs.ndim == 1:
+        if right:
+            raise ValueError("right-side solves need a 2-D right-hand side")
+        return blas.dtrsv(factor, rhs, lower=int(lower), trans=int(transpose))
+    return blas.dtrsm(
+        1.0, factor, rhs, side=int(right), lower=int(lower), trans_a=int(transpose)
+    )
 
 
 def condition_estimate(chol_factor: np.ndarray) -> float:
@@ -318,9 +369,7 @@ def cholupdate(
         )
     check_nonsingular(chol_factor, step=step, what="input")
     sign = 1.0 if weight > 0 else -1.0
-    whitened = solve_triangular(
-        chol_factor, np.sqrt(abs(weight)) * vector, lower=True, check_finite=False
-    )
+    whitened = solve_triangular(chol_factor, np.sqrt(abs(weight)) * vector, lower=True)
     squares = whitened * whitened
     if sign > 0:
         accumulated = 1.0 + np.cumsum(squares)
@@ -334,7 +383,9 @@ def cholupdate(
                 "weight (ScaledUnscentedTransform(alpha=1, beta=2, kappa=0)) or a less "
                 "nonlinear model.",
                 step=step,
-                condition_estimate=condition_estimate(chol_factor) / max(margin, 0.0),
+                condition_estimate=(
+                    condition_estimate(chol_factor) / margin if margin > 0 else float("inf")
+                ),
             )
         accumulated = np.empty(n_state)
         accumulated[-1] = margin

@@ -54,6 +54,19 @@ def smooth(
         If the lengths or dimensions disagree.
     FactorizationError
         If a smoothed covariance is singular (step ``"smooth: step k"``).
+
+    Examples
+    --------
+    A random walk observed at steps 0 and 2: smoothing fills step 1 in from both sides.
+
+    >>> from batbench.filtering import SquareRootUKF
+    >>> ukf = SquareRootUKF(lambda x: x, lambda x: x, [1.0], measurement_noise=[1.0])
+    >>> forward = ukf.filter(Gaussian([0.0], [[10.0]]), np.array([[0.0], [np.nan], [2.0]]))
+    >>> forward.posteriors.mean[:, 0].round(4).tolist()
+    [0.0, 0.0, 1.4988]
+    >>> smoothed = smooth(forward.posteriors, forward.records)
+    >>> smoothed.mean[:, 0].round(4).tolist(), smoothed.std[:, 0].round(4).tolist()
+    ([0.4963, 0.9975, 1.4988], [0.8628, 0.9988, 0.8657])
     """
     if not isinstance(posteriors, Gaussian) or len(posteriors.batch_shape) != 1:
         raise InputError("posteriors must be a Gaussian with one batch axis (n_step, n_x).")

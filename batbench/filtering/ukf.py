@@ -19,17 +19,19 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property, partial
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg import lapack
 
-from batbench.errors import InputError, NumericalError
+from batbench.errors import FactorizationError, InputError, NumericalError
 from batbench.filtering.gaussian import Gaussian
 from batbench.filtering.linalg import (
     check_nonsingular,
     cholupdate,
     joint_factor_from_rows,
     lower_factor_from_rows,
+    solve_triangular,
 )
 from batbench.filtering.sigma_points import ScaledUnscentedTransform, SigmaPoints
 from batbench.filtering.smoother import smooth
@@ -46,6 +48,7 @@ __all__ = [
 ]
 
 DEFAULT_SCHEME = ScaledUnscentedTransform()
+_INFORMATION_BLOCK = 32  # dtpqrt block size of the information-form update
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 Transition = Callable[[np.ndarray], np.ndarray]
@@ -68,8 +71,6 @@ class UpdateResult:
         ``(n_x,)`` state after the update and the constraint projection.
     innovation : (n_observed,) ndarray
         ``z - predicted_measurement`` on the rows used, in measurement units.
-    chol_innovation_cov : (n_observed, n_observed) ndarray
-        Lower factor of the innovation covariance of the rows used.
     log_likelihood : float
         ``log N(innovation; 0, innovation covariance)``; 0 when no row was used.
     nis : float
@@ -79,15 +80,24 @@ class UpdateResult:
         Rows used (True) and dropped (False).
     predicted_measurement : (n_z,) ndarray
         Sigma-point mean of the measurement function for every row, used or not.
+    chol_innovation_cov : (n_observed, n_observed) ndarray
+        Lower factor of the innovation covariance of the rows used (a property: the
+        information-form update does not need it, so it is factored, by QR, on first access).
     """
 
     posterior: Gaussian
     innovation: np.ndarray
-    chol_innovation_cov: np.ndarray
     log_likelihood: float
     nis: float
     mask: np.ndarray
     predicted_measurement: np.ndarray
+    _innovation_factor: np.ndarray | Callable[[], np.ndarray] = field(repr=False, compare=False)
+
+    @cached_property
+    def chol_innovation_cov(self) -> np.ndarray:
+        """Lower factor ``(n_observed, n_observed)`` of the innovation covariance."""
+        source = self._innovation_factor
+        return source() if callable(source) else source
 
     @property
     def n_observed(self) -> int:
@@ -397,9 +407,7 @@ def predict_with_record(
             step=f"{step}: downdate by sigma point {index} (covariance weight "
                  f"{weights[index]:.3g})",
         )
-    gain = solve_triangular(
-        chol_pred, cross.T, lower=True, trans="T", check_finite=False
-    ).T
+    gain = solve_triangular(chol_pred, cross, lower=True, right=True)  # cross S^-1
     return PredictionRecord(Gaussian(propagation.mean, chol_pred), gain, chol_backward)
 
 
@@ -497,23 +505,53 @@ def update(
     if n_used == 0:
         posterior = _apply_constraint(constraint, prior)
         return UpdateResult(
-            posterior, np.zeros(0), np.zeros((0, 0)), 0.0, 0.0, mask, predicted_measurement
+            posterior, np.zeros(0), 0.0, 0.0, mask, predicted_measurement,
+            _innovation_factor=np.zeros((0, 0)),
         )
     if n_used == n_z:
-        deviations = predicted_rows - predicted_measurement
+        rows_used = predicted_rows
+        predicted_used = predicted_measurement
         innovation = measurement - predicted_measurement
         noise_used = noise_factor
+        std_used = noise if noise.ndim == 1 else None
     else:
-        deviations = predicted_rows[:, used] - predicted_measurement[used]
-        innovation = measurement[used] - predicted_measurement[used]
+        rows_used = predicted_rows[:, used]
+        predicted_used = predicted_measurement[used]
+        innovation = measurement[used] - predicted_used
         if noise.ndim == 1:
-            noise_used = np.diag(noise[used])
+            std_used = noise[used]
+            noise_used = np.diag(std_used)
         else:
+            std_used = None
             noise_used = lower_factor_from_rows(
                 noise_factor[used].T, step=f"{step}: measurement noise of the observed rows"
             )
     weights = sigma.weights.covariance
+    information_form = (
+        isinstance(scheme, ScaledUnscentedTransform)
+        and weights[0] >= 0
+        and np.all(np.diagonal(noise_used) > 0)
+    )
+    if information_form:
+        kernel = _information_update
+    else:
+        kernel = _array_update
+    mean, chol_posterior, log_likelihood, nis, innovation_factor = kernel(
+        prior, sigma, rows_used, predicted_used, innovation, noise_used, std_used, step=step
+    )
+    posterior = _apply_constraint(constraint, Gaussian(mean, chol_posterior))
+    return UpdateResult(
+        posterior, innovation, log_likelihood, nis, mask, predicted_measurement,
+        _innovation_factor=innovation_factor,
+    )
+
+
+def _array_update(prior, sigma, rows_used, predicted_used, innovation, noise_used, std_used,
+                  *, step):
+    """General update: one QR of the joint pre-array (any weights, any scheme)."""
+    weights = sigma.weights.covariance
     positive, negative, all_positive = _weight_split(weights)
+    deviations = rows_used - predicted_used
     state_deviations = sigma.points - prior.mean
     chol_innovation, cross, chol_posterior = joint_factor_from_rows(
         _weighted_rows(deviations, weights, positive, all_positive),
@@ -528,17 +566,90 @@ def update(
             step=f"{step}: downdate by sigma point {index} (covariance weight "
                  f"{weights[index]:.3g})",
         )
-    whitened = solve_triangular(chol_innovation, innovation, lower=True, check_finite=False)
+    whitened = solve_triangular(chol_innovation, innovation, lower=True)
     nis = float(whitened @ whitened)
     log_likelihood = float(
-        -0.5 * nis - np.log(np.diagonal(chol_innovation)).sum() - 0.5 * n_used * _LOG_2PI
+        -0.5 * nis - np.log(np.diagonal(chol_innovation)).sum() - 0.5 * innovation.size
+        * _LOG_2PI
     )
     check_nonsingular(chol_posterior, step=f"{step}: posterior factor", what="posterior")
-    posterior = Gaussian(prior.mean + cross @ whitened, chol_posterior)
-    posterior = _apply_constraint(constraint, posterior)
-    return UpdateResult(
-        posterior, innovation, chol_innovation, log_likelihood, nis, mask, predicted_measurement
+    return prior.mean + cross @ whitened, chol_posterior, log_likelihood, nis, chol_innovation
+
+
+def _information_update(prior, sigma, rows_used, predicted_used, innovation, noise_used,
+                        std_used, *, step):
+    """Update of the symmetric unscented transform with non-negative weights, information form.
+
+    The sigma points ``m`` and ``m +- c S[:, j]`` with weights ``w0 >= 0`` and ``w = 1/(2c^2)``
+    define a linear-Gaussian model in ``N = 2n + 1`` standard normal coordinates ``u``:
+    ``x - m = S u_a`` and ``z - z_mean = A u + v`` with ``A = [E, e0, H]``,
+    ``H = sqrt(w/2) (Z+ - Z-)``, ``E = sqrt(w/2) (Z+ + Z- - 2 z_mean)``,
+    ``e0 = sqrt(w0) (Z0 - z_mean)``. It reproduces the UKF's ``P``, ``P_xz`` and ``P_zz``
+    exactly, so conditioning it on ``z`` *is* the UKF update. One QR of
+    ``[I_N; R^-1/2 A]`` (``dtpqrt``, the identity's zeros skipped) gives the information factor
+    ``U`` of ``u``; with the state coordinates last (reversed), its trailing block is the
+    lower factor ``L`` of the information of ``u_a``, so ``S+ = S L^-1`` (a product of lower
+    triangles), the mean is ``m + S u_a`` with ``U u = Q^T [0; R^-1/2 nu]``, the NIS is the
+    squared norm of the rest of that vector and ``log det P_zz = log det R + 2 log det U``.
+    Cost ``2 n_z N^2`` instead of ``2 N (n_z + n)^2``; the innovation factor (``n_z x n_z``) is
+    left to be computed if asked for.
+    """
+    n_state = prior.n_state
+    n_sigma = 2 * n_state + 1
+    weights = sigma.weights.covariance
+    half_pair = np.sqrt(0.5 * weights[1])
+    plus, minus = rows_used[1 : n_state + 1], rows_used[n_state + 1 :]
+    rows = np.empty((n_sigma, innovation.size))
+    nuisance, centre, state = rows[:n_state], rows[n_state], rows[n_state + 1 :]
+    np.add(plus, minus, out=nuisance)
+    nuisance -= 2.0 * predicted_used
+    nuisance *= half_pair
+    np.multiply(np.sqrt(weights[0]), rows_used[0] - predicted_used, out=centre)
+    np.subtract(plus[::-1], minus[::-1], out=state)
+    state *= half_pair
+    if std_used is not None:
+        whitened_rows = rows / std_used
+        whitened_innovation = innovation / std_used
+        log_det_noise = 2.0 * np.log(std_used).sum()
+    else:
+        whitened_rows = solve_triangular(noise_used, rows, lower=True, transpose=True,
+                                         right=True)  # rows R^-T: whitened columns
+        whitened_innovation = solve_triangular(noise_used, innovation, lower=True)
+        log_det_noise = 2.0 * np.log(np.diagonal(noise_used)).sum()
+    identity = np.eye(n_sigma, order="F")
+    upper, reflectors, block_factor, info = lapack.dtpqrt(
+        0, min(_INFORMATION_BLOCK, n_sigma), identity, np.asfortranarray(whitened_rows.T),
+        overwrite_a=1, overwrite_b=1,
     )
+    if info == 0:
+        projected, residual, info = lapack.dtpmqrt(
+            0, reflectors, block_factor, np.zeros((n_sigma, 1), order="F"),
+            np.asfortranarray(whitened_innovation[:, None]), side="L", trans="T",
+            overwrite_a=1, overwrite_b=1,
+        )
+    if info != 0 or not np.all(np.isfinite(upper)):
+        raise FactorizationError(
+            f"{step}: the information QR failed (LAPACK info={info}, finite="
+            f"{bool(np.all(np.isfinite(upper)))}); check the measurement function and noise.",
+            step=f"{step}: information factor",
+            condition_estimate=float("nan"),
+        )
+    signs = np.where(np.diagonal(upper) < 0, -1.0, 1.0)
+    upper = np.triu(upper) * signs[:, None]
+    nis = float(residual[:, 0] @ residual[:, 0])
+    log_det = log_det_noise + 2.0 * np.log(np.diagonal(upper)).sum()
+    log_likelihood = float(-0.5 * (nis + log_det + innovation.size * _LOG_2PI))
+    coordinates = solve_triangular(upper, projected[:, 0] * signs, lower=False)
+    mean = prior.mean + prior.chol_cov @ coordinates[n_state + 1 :][::-1]
+    information_factor = upper[n_state + 1 :, n_state + 1 :][::-1, ::-1]  # lower
+    chol_posterior = solve_triangular(
+        information_factor, prior.chol_cov, lower=True, right=True
+    )  # S L^-1, lower triangular
+    check_nonsingular(chol_posterior, step=f"{step}: posterior factor", what="posterior")
+    innovation_factor = partial(
+        lower_factor_from_rows, rows, lower_block=noise_used, step=f"{step}: innovation factor"
+    )
+    return mean, chol_posterior, log_likelihood, nis, innovation_factor
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,176 @@
+"""Speed of one square-root UKF predict + update at the bat's size, against filterpy's UKF.
+
+The synthetic problem has the bat tracker's shape: a state of ``n_x = 2 * (3 + n_joints)``
+(positions and rates; 106 by default), ``n_markers`` 3D points that depend nonlinearly on the
+state (a translation plus sinusoids of linear mixes of the joint coordinates), seen by
+``n_cameras`` pinhole cameras on a circle (``n_z = 2 * n_cameras * n_markers``; 256 by
+default). Both filters run the same model functions on the same measurements from the same
+prior, with the same sigma points (``MerweScaledSigmaPoints(alpha=1, beta=2, kappa=0)``).
+
+Usage::
+
+    python benchmarks/filter_speed.py                 # bat size, human-readable
+    python benchmarks/filter_speed.py --json          # last line: one JSON object
+
+The JSON object has ``median_ms`` (ours, per predict + update step), ``filterpy_median_ms``,
+``speedup_vs_filterpy`` and ``max_rel_diff_vs_filterpy`` (max over steps of
+``max|ours - filterpy| / max|filterpy|`` for means and covariances after each update).
+
+``--blas-threads`` (default 1) sets the BLAS thread count for both filters before NumPy is
+imported: at these sizes threads cost more than they give, the more so on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+
+def parse_arguments(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-joints", type=int, default=50, help="joint coordinates (default 50)")
+    parser.add_argument("--n-markers", type=int, default=32, help="3D points (default 32)")
+    parser.add_argument("--n-cameras", type=int, default=4, help="pinhole cameras (default 4)")
+    parser.add_argument("--repeats", type=int, default=20, help="timed steps (default 20)")
+    parser.add_argument("--warmup", type=int, default=2, help="untimed first steps (default 2)")
+    parser.add_argument("--blas-threads", type=int, default=1,
+                        help="BLAS threads, set before NumPy loads (default 1; 0 = leave as is)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print one JSON object last")
+    return parser.parse_args(argv)
+
+
+ARGS = parse_arguments()
+if ARGS.blas_threads > 0:
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[variable] = str(ARGS.blas_threads)
+
+import numpy as np  # noqa: E402  (after the thread count is set)
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from batbench.filtering import Gaussian, ScaledUnscentedTransform, predict, update  # noqa: E402
+
+DT = 1.0 / 250.0  # s, a high-speed camera frame
+
+
+class SyntheticBat:
+    """Batched model functions of the synthetic problem (work on ``(..., n_x)``)."""
+
+    def __init__(self, n_joints: int, n_markers: int, n_cameras: int, rng) -> None:
+        self.n_q = 3 + n_joints
+        self.n_x = 2 * self.n_q
+        self.n_markers = n_markers
+        self.n_z = 2 * n_cameras * n_markers
+        self.mixing = rng.standard_normal((n_joints, 3 * n_markers)) / np.sqrt(n_joints)
+        self.phase = rng.uniform(0, 2 * np.pi, 3 * n_markers)
+        self.arm = rng.uniform(0.05, 0.2, 3 * n_markers)  # m
+        # cameras on a circle of radius 3 m, 1 m up, looking at the origin
+        azimuths = np.linspace(0, 2 * np.pi, n_cameras, endpoint=False)
+        rotations, translations = [], []
+        for azimuth in azimuths:
+            centre = np.array([3 * np.cos(azimuth), 3 * np.sin(azimuth), 1.0])
+            forward = -centre / np.linalg.norm(centre)
+            right = np.cross(forward, [0.0, 0.0, 1.0])
+            right /= np.linalg.norm(right)
+            down = np.cross(forward, right)
+            rotation = np.stack([right, down, forward])  # world -> camera
+            rotations.append(rotation)
+            translations.append(-rotation @ centre)
+        self.rotations = np.array(rotations)  # (n_cameras, 3, 3)
+        self.translations = np.array(translations)  # (n_cameras, 3)
+        self.focal, self.centre = 1000.0, np.array([640.0, 512.0])  # px
+
+    def transition(self, x):
+        """Positions advance by the rates; rates feel a weak nonlinear restoring force."""
+        q, rate = x[..., : self.n_q], x[..., self.n_q :]
+        return np.concatenate([q + DT * rate, rate - DT * 2.0 * np.sin(q)], axis=-1)
+
+    def markers(self, x):
+        """3D points ``(..., n_markers, 3)`` in metres."""
+        q = x[..., : self.n_q]
+        offsets = self.arm * np.sin(q[..., 3:] @ self.mixing + self.phase)
+        return q[..., None, :3] + offsets.reshape(*x.shape[:-1], self.n_markers, 3)
+
+    def measure(self, x):
+        """Pinhole projections ``(..., n_z)`` in pixels (camera-major, then marker, then u v)."""
+        points = self.markers(x)
+        camera = np.einsum("cij,...mj->...cmi", self.rotations, points)
+        camera = camera + self.translations[:, None, :]
+        pixels = self.focal * camera[..., :2] / camera[..., 2:3] + self.centre
+        return pixels.reshape(*x.shape[:-1], self.n_z)
+
+
+def main() -> int:
+    rng = np.random.default_rng(ARGS.seed)
+    model = SyntheticBat(ARGS.n_joints, ARGS.n_markers, ARGS.n_cameras, rng)
+    n_x, n_z = model.n_x, model.n_z
+    process_std = np.concatenate([np.full(model.n_q, 1e-4), np.full(model.n_q, 0.05)])
+    pixel_std = np.full(n_z, 1.0)
+    n_step = ARGS.warmup + ARGS.repeats
+    truth = np.concatenate([0.05 * rng.standard_normal(model.n_q), 0.5 * rng.standard_normal(
+        model.n_q)])
+    measurements = []
+    for _ in range(n_step):
+        truth = model.transition(truth) + process_std * rng.standard_normal(n_x)
+        measurements.append(model.measure(truth) + pixel_std * rng.standard_normal(n_z))
+    initial = Gaussian(np.zeros(n_x), np.diag(np.concatenate(
+        [np.full(model.n_q, 0.05), np.full(model.n_q, 0.5)])))
+
+    scheme = ScaledUnscentedTransform(alpha=1.0, beta=2.0, kappa=0.0)
+    chol_process_noise = np.diag(process_std)
+    ours, our_times = [], []
+    estimate = initial
+    for z in measurements:
+        start = time.perf_counter()
+        predicted = predict(estimate, model.transition, chol_process_noise, scheme=scheme)
+        estimate = update(predicted, z, model.measure, pixel_std, scheme=scheme).posterior
+        our_times.append(time.perf_counter() - start)
+        ours.append(estimate)
+
+    points = MerweScaledSigmaPoints(n_x, alpha=1.0, beta=2.0, kappa=0.0)
+    reference = UnscentedKalmanFilter(dim_x=n_x, dim_z=n_z, dt=DT, hx=model.measure,
+                                      fx=lambda x, dt: model.transition(x), points=points)
+    reference.x = initial.mean.copy()
+    reference.P = initial.covariance
+    reference.Q = np.diag(process_std**2)
+    reference.R = np.diag(pixel_std**2)
+    reference_times, max_rel_diff = [], 0.0
+    for z, our_estimate in zip(measurements, ours, strict=True):
+        start = time.perf_counter()
+        reference.predict()
+        reference.update(z)
+        reference_times.append(time.perf_counter() - start)
+        for a, b in ((our_estimate.mean, reference.x), (our_estimate.covariance, reference.P)):
+            max_rel_diff = max(max_rel_diff, float(np.max(np.abs(a - b)) / np.max(np.abs(b))))
+
+    ours_ms = 1e3 * statistics.median(our_times[ARGS.warmup :])
+    reference_ms = 1e3 * statistics.median(reference_times[ARGS.warmup :])
+    summary = {
+        "n_x": n_x,
+        "n_z": n_z,
+        "n_sigma": 2 * n_x + 1,
+        "repeats": ARGS.repeats,
+        "blas_threads": ARGS.blas_threads,
+        "median_ms": round(ours_ms, 4),
+        "filterpy_median_ms": round(reference_ms, 4),
+        "speedup_vs_filterpy": round(reference_ms / ours_ms, 2),
+        "max_rel_diff_vs_filterpy": max_rel_diff,
+    }
+    print(f"square-root UKF predict+update, n_x={n_x}, n_z={n_z}, {2 * n_x + 1} sigma points, "
+          f"{ARGS.repeats} steps, BLAS threads {ARGS.blas_threads or 'default'}")
+    print(f"  batbench  median {ours_ms:8.3f} ms/step")
+    print(f"  filterpy  median {reference_ms:8.3f} ms/step   speedup {reference_ms / ours_ms:.1f}x")
+    print(f"  max relative difference of the estimates: {max_rel_diff:.2e}")
+    if ARGS.json:
+        print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
