@@ -1,1 +1,44 @@
-"""viz layer (see DESIGN.md)."""
+"""Plots of tracks, images and the model: a Dataset (or a pose) in, a matplotlib artist out.
+
+Importing this package imports matplotlib (pyvista only inside
+:func:`render_skeleton_pyvista`); ``import batbench`` does not import it. Every function uses
+matplotlib's object-oriented API and changes no global state: it draws into the ``ax=``/``fig=``
+given, or into a new :class:`matplotlib.figure.Figure` not registered with pyplot (shown inline
+by Jupyter, saved with ``fig.savefig``). For interactive figures pass ``fig=plt.figure()`` or
+``ax=plt.gca()``.
+
+================================  ==============================================================
+:func:`plot_joint_angles`         angle traces against time, ±2σ bands, truth, diverged frames
+:func:`plot_frame_overlay`        a camera image with 2σ prediction ellipses, measurements, truth
+:func:`plot_skeleton_3d`          the model in one pose on matplotlib 3D axes
+:func:`plot_skeleton_view`        orthographic top / front / side view of one pose
+:func:`render_skeleton_pyvista`   shaded pyvista (VTK) rendering, off-screen through EGL
+:func:`plot_accuracy`             per-joint RMS error against truth and σ calibration
+:func:`plot_nis`                  NIS per frame against its chi-square band
+================================  ==============================================================
+"""
+
+from batbench.viz.angles import DEFAULT_ANGLES, plot_joint_angles
+from batbench.viz.diagnostics import angle_errors, coverage, plot_accuracy, plot_nis
+from batbench.viz.overlay import ellipse_polygons, plot_frame_overlay
+from batbench.viz.skeleton3d import (
+    RenderError,
+    plot_skeleton_3d,
+    plot_skeleton_view,
+    render_skeleton_pyvista,
+)
+
+__all__ = [
+    "DEFAULT_ANGLES",
+    "RenderError",
+    "angle_errors",
+    "coverage",
+    "ellipse_polygons",
+    "plot_accuracy",
+    "plot_frame_overlay",
+    "plot_joint_angles",
+    "plot_nis",
+    "plot_skeleton_3d",
+    "plot_skeleton_view",
+    "render_skeleton_pyvista",
+]

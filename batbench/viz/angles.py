@@ -1,0 +1,196 @@
+"""Joint-angle time series with their uncertainty bands."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from matplotlib.collections import PolyCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+
+from batbench import schema
+from batbench.errors import InputError
+from batbench.viz._common import (
+    DIVERGED_COLOR,
+    SIDE_COLORS,
+    new_figure,
+    pretty_angle,
+    require,
+    side_of,
+    time_ms,
+)
+
+__all__ = ["DEFAULT_ANGLES", "plot_joint_angles", "diverged_spans"]
+
+#: a representative set: one angle per part of the left wing and leg
+DEFAULT_ANGLES = (
+    "left_shoulder_elevation",
+    "left_elbow_flexion",
+    "left_wrist_flexion",
+    "left_d3_mcp_flexion",
+    "left_d4_pip_flexion",
+    "left_knee_flexion",
+)
+
+
+def _select_angles(track, angles) -> list[str]:
+    available = [str(a) for a in track[schema.ANGLE].values]
+    if angles is None:
+        chosen = [a for a in DEFAULT_ANGLES if a in available]
+        return chosen or available[:6]
+    chosen = [angles] if isinstance(angles, str) else [str(a) for a in angles]
+    unknown = [a for a in chosen if a not in available]
+    if unknown:
+        raise InputError(f"angles {unknown} are not in the track; it has {available}")
+    if not chosen:
+        raise InputError("no angle selected: pass angle names, or None for the default set")
+    return chosen
+
+
+def diverged_spans(ax, times_ms, diverged, *, color=DIVERGED_COLOR, alpha=0.18,
+                   label="diverged"):
+    """Shade the frames where the filter diverged, full height of ``ax``; one artist.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+    times_ms : (n_frame,) array_like
+        Frame times, ms (evenly spaced; each frame is shaded over ± half a frame interval).
+    diverged : (n_frame,) array_like of bool
+        Frames to shade (NaN counts as not diverged).
+
+    Returns
+    -------
+    matplotlib.collections.PolyCollection
+        One rectangle per run of consecutive diverged frames (possibly none).
+    """
+    t = np.asarray(times_ms, dtype=float)
+    flag = np.nan_to_num(np.asarray(diverged, dtype=float), nan=0.0) > 0.5
+    half = 0.5 * (np.median(np.diff(t)) if t.size > 1 else 1.0)
+    edges = np.diff(np.concatenate([[0], flag.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    x0, x1 = t[starts] - half, t[stops] + half
+    rects = np.stack([np.stack([x0, x0, x1, x1], -1),
+                      np.broadcast_to([0.0, 1.0, 1.0, 0.0], x0.shape + (4,))], -1)
+    coll = PolyCollection(rects.reshape(-1, 4, 2), facecolors=color, alpha=alpha,
+                          edgecolors="none", transform=ax.get_xaxis_transform(), label=label)
+    ax.add_collection(coll, autolim=False)
+    return coll
+
+
+def plot_joint_angles(track, angles=None, *, truth=None, n_sigma: float = 2.0, ncols: int = 3,
+                      fig: Figure | None = None, axes=None) -> Figure:
+    """Joint angles against time, one small panel per angle, with ±n_sigma bands.
+
+    Parameters
+    ----------
+    track : xarray.Dataset
+        Track Dataset: ``joint_angle (frame, angle)`` degrees, optional ``joint_angle_std``
+        (degrees; draws the band) and ``diverged (frame)`` (shaded). Untracked frames are NaN
+        and show as gaps.
+    angles : str or sequence of str, optional
+        Angle names (``track.angle``). Default :data:`DEFAULT_ANGLES`: left shoulder elevation,
+        elbow, wrist, digit III MCP, digit IV PIP and knee flexion.
+    truth : xarray.Dataset, optional
+        Truth Dataset with ``joint_angle (frame, angle)`` degrees, drawn in black; matched to the
+        track by frame and angle name (frames it lacks are gaps).
+    n_sigma : float, keyword-only
+        Half-width of the band in posterior standard deviations (2: about 95 %).
+    ncols : int, keyword-only
+        Panels per row.
+    fig : matplotlib.figure.Figure, optional
+        Figure to draw into (its grid is added with ``fig.subplots``); default a new Figure.
+    axes : sequence of matplotlib.axes.Axes, optional
+        Draw into these instead, one per angle (overrides ``fig``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Panels in ``fig.axes``, in the order of ``angles``. Time on x in ms, angle on y in
+        degrees.
+
+    Raises
+    ------
+    InputError
+        When ``joint_angle`` is missing or an angle name is unknown.
+    """
+    require(track, ["joint_angle"], "plot_joint_angles")
+    names = _select_angles(track, angles)
+    n = len(names)
+    t = time_ms(track)
+    mean = track["joint_angle"].sel(angle=names).transpose(schema.FRAME, schema.ANGLE).values
+    has_std = "joint_angle_std" in track
+    std = (track["joint_angle_std"].sel(angle=names).transpose(schema.FRAME, schema.ANGLE).values
+           if has_std else None)
+    diverged = track["diverged"].values if "diverged" in track else None
+    true = None
+    if truth is not None:
+        require(truth, ["joint_angle"], "plot_joint_angles(truth=...)")
+        ta = truth["joint_angle"].reindex({schema.FRAME: track[schema.FRAME].values})
+        true_names = {str(a) for a in ta[schema.ANGLE].values}
+        true = {a: ta.sel(angle=a).values for a in names if a in true_names}
+
+    if axes is not None:
+        panel_axes = list(np.ravel(axes))
+        if len(panel_axes) < n:
+            raise InputError(f"{n} angles need {n} axes; got {len(panel_axes)}")
+        fig = panel_axes[0].figure
+    else:
+        ncols = max(1, min(ncols, n))
+        nrows = math.ceil(n / ncols)
+        fig = new_figure((3.3 * ncols, 2.3 * nrows + 0.6), fig=fig)
+        grid = fig.subplots(nrows, ncols, sharex=True, squeeze=False)
+        panel_axes = list(grid.ravel())
+        for k, ax in enumerate(panel_axes):
+            if k >= n:
+                ax.set_visible(False)
+            # the panel above a hidden one is the bottom of its column: keep its time labels
+            if k < n and k + ncols >= n:
+                ax.xaxis.set_tick_params(labelbottom=True)
+                ax.set_xlabel("time (ms)")
+            if k % ncols == 0:
+                ax.set_ylabel("angle (°)")
+
+    smoothed = bool(int(track.attrs.get("smoothed", 0) or 0))
+    estimate_label = "smoothed estimate" if smoothed else "filtered estimate"
+    any_diverged = diverged is not None and np.nansum(np.asarray(diverged, float) > 0.5) > 0
+    for k, name in enumerate(names):
+        ax = panel_axes[k]
+        color = SIDE_COLORS[side_of(name)]
+        if has_std:
+            ax.fill_between(t, mean[:, k] - n_sigma * std[:, k], mean[:, k] + n_sigma * std[:, k],
+                            color=color, alpha=0.25, linewidth=0, label=f"±{n_sigma:g}σ")
+        ax.plot(t, mean[:, k], color=color, linewidth=1.4, label=estimate_label)
+        if true is not None and name in true:
+            ax.plot(t, true[name], color="black", linewidth=0.9, label="truth")
+        if any_diverged:
+            diverged_spans(ax, t, diverged)
+        ax.set_title(pretty_angle(name), fontsize=10)
+        ax.grid(True, linewidth=0.4, alpha=0.5)
+        ax.tick_params(labelsize=8)
+        if not np.any(np.isfinite(mean[:, k])):
+            ax.text(0.5, 0.5, "not tracked", transform=ax.transAxes, ha="center",
+                    va="center", color="0.4")
+        if t.size and np.any(np.isfinite(t)):
+            ax.set_xlim(np.nanmin(t), np.nanmax(t) if t.size > 1 else np.nanmin(t) + 1)
+
+    colors = {SIDE_COLORS[side_of(n)] for n in names}
+    legend_color = colors.pop() if len(colors) == 1 else "0.3"
+    handles = [Line2D([], [], color=legend_color, linewidth=1.4, label=estimate_label)]
+    if has_std:
+        handles.append(Patch(color=legend_color, alpha=0.25, linewidth=0,
+                             label=f"±{n_sigma:g}σ (posterior)"))
+    if true is not None and true:
+        handles.append(Line2D([], [], color="black", linewidth=0.9, label="truth"))
+    if any_diverged:
+        handles.append(Patch(color=DIVERGED_COLOR, alpha=0.18, label="diverged frames"))
+    if axes is None:
+        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=9,
+                   frameon=False)
+        fig.suptitle(f"Joint angles ({'smoothed' if smoothed else 'filtered'}, "
+                     f"±{n_sigma:g}σ)", fontsize=11)
+    else:
+        panel_axes[0].legend(handles=handles, fontsize=8, loc="best")
+    return fig

@@ -1,0 +1,206 @@
+"""One camera image with the tracker's predictions, measurements and the truth on top."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib import patheffects
+from matplotlib.axes import Axes
+from matplotlib.collections import PolyCollection
+
+from batbench import schema
+from batbench.errors import InputError
+from batbench.viz._common import SOURCE_STYLE, new_figure, pretty_marker, require, time_ms
+
+__all__ = ["plot_frame_overlay", "ellipse_polygons"]
+
+PREDICTION_COLOR = "#F0E442"   # Okabe–Ito yellow: visible on dark and mid-gray images
+_N_ELLIPSE_VERTICES = 48
+
+
+def ellipse_polygons(center, cov, *, n_sigma: float = 2.0,
+                     n_vertices: int = _N_ELLIPSE_VERTICES) -> np.ndarray:
+    """Vertices of the n_sigma ellipses of 2D Gaussians, vectorised over markers.
+
+    A point ``x`` is on the ellipse when ``(x - center)ᵀ cov⁻¹ (x - center) = n_sigma²``.
+
+    Parameters
+    ----------
+    center : (..., 2) array_like
+        Means, px.
+    cov : (..., 2, 2) array_like
+        Symmetric positive semi-definite covariances, px².
+    n_sigma : float, keyword-only
+        Mahalanobis radius (2: the 2σ ellipse; it holds 86 % of a 2D Gaussian).
+    n_vertices : int, keyword-only
+        Vertices per polygon.
+
+    Returns
+    -------
+    (..., n_vertices, 2) ndarray
+        Polygon vertices, px.
+
+    Examples
+    --------
+    >>> v = ellipse_polygons([10.0, 20.0], [[4.0, 0.0], [0.0, 1.0]], n_sigma=1, n_vertices=4)
+    >>> np.round(v, 6).tolist()
+    [[12.0, 20.0], [10.0, 21.0], [8.0, 20.0], [10.0, 19.0]]
+    """
+    center = np.asarray(center, dtype=float)
+    cov = np.asarray(cov, dtype=float)
+    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+    eigval, eigvec = np.linalg.eigh(cov)
+    root = eigvec * np.sqrt(np.clip(eigval, 0.0, None))[..., None, :]     # cov = root rootᵀ
+    phi = np.linspace(0.0, 2 * np.pi, n_vertices, endpoint=False)
+    circle = np.stack([np.cos(phi), np.sin(phi)], axis=-1)                 # (n_vertices, 2)
+    # root maps the unit circle onto the 1σ ellipse; align its first axis with the circle's
+    # start so that vertex 0 lies on the largest axis (as in the example)
+    return center[..., None, :] + n_sigma * np.einsum("...ij,vj->...vi", root[..., ::-1], circle)
+
+
+def _camera_index(track, camera) -> int:
+    names = [str(c) for c in track[schema.CAMERA].values]
+    if isinstance(camera, str):
+        if camera not in names:
+            raise InputError(f"no camera {camera!r} in the track; cameras are {names}")
+        return names.index(camera)
+    index = int(camera)
+    if not -len(names) <= index < len(names):
+        raise InputError(f"camera index {camera} out of range for cameras {names}")
+    return index % len(names)
+
+
+def _frame_view(ds, frame, what: str):
+    frames = np.asarray(ds[schema.FRAME].values)
+    if frame not in frames:
+        raise InputError(f"frame {frame} is not in the {what} (frames {frames.min()}–"
+                         f"{frames.max()}); frame is the 'frame' coordinate, not a position")
+    return ds.sel({schema.FRAME: frame})
+
+
+def plot_frame_overlay(image, track, frame, camera, *, truth=None, n_sigma: float = 2.0,
+                       show_occluded: bool = True, labels: bool = False, crop: bool = False,
+                       ax: Axes | None = None) -> Axes:
+    """A camera image with predicted 2σ ellipses, measurements by source and the truth.
+
+    Parameters
+    ----------
+    image : (H, W) uint8 array_like or (H, W, 3) uint8 array_like
+        The camera's frame; grayscale is drawn in gray, 0–255. Pixel centres at integer
+        coordinates, origin top-left (OpenCV convention), so the overlay aligns exactly.
+    track : xarray.Dataset
+        Track Dataset with ``predicted_uv``, ``predicted_uv_cov`` (px²) and ``visible``;
+        ``observed_uv`` and ``observed_source`` are drawn when present.
+    frame : int
+        Frame number (value of the ``frame`` coordinate).
+    camera : str or int
+        Camera name, or its position in ``track.camera``.
+    truth : xarray.Dataset, optional
+        Truth Dataset with ``uv (frame, camera, marker, uv_axis)``; drawn as small white crosses
+        (camera and markers matched by name).
+    n_sigma : float, keyword-only
+        Mahalanobis radius of the prediction ellipses.
+    show_occluded : bool, keyword-only
+        Draw the predictions of markers not visible in this camera as dashed ellipses
+        (else omit them).
+    labels : bool, keyword-only
+        Write the marker names next to the predictions.
+    crop : bool, keyword-only
+        Zoom onto the predictions and measurements (with a margin) instead of the whole image.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw into; default a new Figure's.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        Its artists carry labels: ``"prediction ±2σ"`` (PolyCollection of the ellipses of the
+        visible markers, one polygon each), ``"prediction (occluded)"``, one PathCollection per
+        measurement source present (``"corner (Harris)"``, ``"optical flow"``, ``"user click"``,
+        ``"imported"``) and ``"truth"``.
+    """
+    require(track, ["predicted_uv", "predicted_uv_cov", "visible"], "plot_frame_overlay")
+    image = np.asarray(image)
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
+        raise InputError(f"image must be (H, W) gray or (H, W, 3) colour; got {image.shape}")
+    ci = _camera_index(track, camera)
+    cam_name = str(track[schema.CAMERA].values[ci])
+    at = _frame_view(track, frame, "track").isel({schema.CAMERA: ci})
+    markers = [str(m) for m in at[schema.MARKER].values]
+
+    uv = at["predicted_uv"].transpose(schema.MARKER, schema.UV_AXIS).values
+    cov = at["predicted_uv_cov"].transpose(schema.MARKER, schema.UV_AXIS, ...).values
+    visible = np.nan_to_num(at["visible"].values.astype(float), nan=0.0) > 0.5
+    usable = np.all(np.isfinite(uv), axis=-1) & np.all(np.isfinite(cov), axis=(-1, -2))
+    if "observed_uv" in at:
+        obs = at["observed_uv"].transpose(schema.MARKER, schema.UV_AXIS).values
+        source = (at["observed_source"].values.astype(int) if "observed_source" in at
+                  else np.full(len(markers), int(schema.Source.NONE)))
+    else:
+        obs = np.full((len(markers), 2), np.nan)
+        source = np.zeros(len(markers), int)
+    seen = np.all(np.isfinite(obs), axis=-1)
+
+    h, w = image.shape[:2]
+    xlim, ylim = (-0.5, w - 0.5), (h - 0.5, -0.5)
+    pts = np.concatenate([uv[usable], obs[seen]])
+    if crop and pts.size:
+        pad = max(40.0, 0.15 * float(np.max(pts.max(0) - pts.min(0))))
+        lo = np.maximum(pts.min(0) - pad, -0.5)
+        hi = np.minimum(pts.max(0) + pad, [w - 0.5, h - 0.5])
+        xlim, ylim = (lo[0], hi[0]), (hi[1], lo[1])
+    if ax is None:
+        aspect = (ylim[0] - ylim[1]) / (xlim[1] - xlim[0])
+        ax = new_figure((8.0, 8.0 * aspect + 0.8)).add_subplot()
+    gray = dict(cmap="gray", vmin=0, vmax=255) if image.ndim == 2 else {}
+    ax.imshow(image, interpolation="nearest", **gray)
+
+    polys = ellipse_polygons(np.where(usable[:, None], uv, 0.0),
+                             np.where(usable[:, None, None], cov, np.eye(2)), n_sigma=n_sigma)
+    outline = [patheffects.withStroke(linewidth=2.2, foreground="black")]
+    ax.add_collection(PolyCollection(polys[usable & visible], closed=True, facecolors="none",
+                                     edgecolors=PREDICTION_COLOR, linewidths=1.1,
+                                     label=f"prediction ±{n_sigma:g}σ", path_effects=outline))
+    if show_occluded:
+        ax.add_collection(PolyCollection(polys[usable & ~visible], closed=True, facecolors="none",
+                                         edgecolors=PREDICTION_COLOR, linewidths=0.9,
+                                         linestyles=(0, (3, 3)), alpha=0.8,
+                                         label="prediction (occluded)"))
+
+    for value in np.unique(source[seen]):
+        color, label = SOURCE_STYLE.get(value, ("white", f"source {value}"))
+        pick = seen & (source == value)
+        ax.scatter(obs[pick, 0], obs[pick, 1], s=16, marker="o", facecolors=color,
+                   edgecolors="black", linewidths=0.6, label=label, zorder=4)
+
+    if truth is not None:
+        require(truth, ["uv"], "plot_frame_overlay(truth=...)")
+        tv = _frame_view(truth, frame, "truth")
+        if cam_name not in [str(c) for c in tv[schema.CAMERA].values]:
+            raise InputError(f"camera {cam_name!r} is not in the truth Dataset")
+        tuv = (tv["uv"].sel({schema.CAMERA: cam_name})
+               .reindex({schema.MARKER: markers})
+               .transpose(schema.MARKER, schema.UV_AXIS).values)
+        ok = np.all(np.isfinite(tuv), axis=-1)
+        ax.scatter(tuv[ok, 0], tuv[ok, 1], s=60, marker="x", color="white", linewidths=1.0,
+                   label="truth", zorder=3,
+                   path_effects=[patheffects.withStroke(linewidth=2.0, foreground="black")])
+
+    if labels:
+        for m in np.flatnonzero(usable):
+            ax.annotate(pretty_marker(markers[m]), uv[m], xytext=(6, -6),
+                        textcoords="offset points", fontsize=7, color="white",
+                        path_effects=outline, annotation_clip=True)
+
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    t = time_ms(track.sel({schema.FRAME: [frame]}))[0]
+    tracked = bool(np.any(usable))
+    ax.set_title(f"camera {cam_name} · frame {frame} · t = {t:.1f} ms"
+                 + ("" if tracked else " · not tracked"), fontsize=10)
+    handles, names = ax.get_legend_handles_labels()
+    if handles:
+        legend = ax.legend(handles, names, loc="upper right", fontsize=8, framealpha=0.85,
+                           facecolor="0.25", labelcolor="white", edgecolor="none")
+        legend.set_zorder(10)
+    return ax
