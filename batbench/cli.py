@@ -61,8 +61,9 @@ def _simulate_arguments(p: argparse.ArgumentParser) -> None:
                    choices=("roll", "turn", "pitch_up"),
                    help="add a manoeuvre (repeat for several)")
     p.add_argument("--distortion", action="store_true", help="mild lens distortion")
-    p.add_argument("--video", choices=("mkv", "png"), default="mkv",
-                   help="frames as lossless FFV1 .mkv (default) or PNG folders")
+    p.add_argument("--video", choices=("png", "mkv"), default="png",
+                   help="frames as PNG folders (default: fast random access) or lossless "
+                        "FFV1 .mkv videos (smaller)")
     p.add_argument("--no-vary", action="store_true",
                    help="use the flight parameters as given (no seed-driven variation)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing folder")

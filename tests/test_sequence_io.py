@@ -23,7 +23,7 @@ from batbench.io import (
 from batbench.schema import PIXEL_CONVENTION, Source
 from batbench.sim import SimulationConfig, prepare, render_frames, simulate
 
-CONFIG = SimulationConfig(n_frames=24, n_camera=3, size=(320, 256), seed=11)
+CONFIG = SimulationConfig(n_frames=24, n_camera=3, size=(320, 256), seed=11, video="mkv")
 
 
 @pytest.fixture(scope="module")

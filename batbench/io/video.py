@@ -5,11 +5,13 @@ Both are read lazily with random access: :class:`VideoFrames` seeks with
 next frame without a seek is the fast path), :class:`ImageFolderFrames` reads one file per
 frame. Frames are 8-bit grayscale ``(H, W)`` arrays. Every error names the file.
 
-Why FFV1/MKV for the simulated sequences: measured on the bundled sample (4 x 1024 x 1024,
-240 frames, sensor noise) FFV1 is as small as PNG at its strongest compression, encodes ten
-times faster, keeps a camera in one file (not one file per frame in git) and decodes
-sequentially at about 300 frames/s; random access costs a seek (about 40 frames/s). Its
-losslessness is checked on every write by reading the file back (:func:`write_video`).
+Measured on the bundled sample (4 x 1024 x 1024, 240 frames with sensor noise) with
+``benchmarks/render_speed.py`` on a 2-core machine: PNG folders (level 9, filtered) take about
+25% more space than FFV1 (16 against 13 kB per frame) but read in random order almost twenty
+times faster (about 600 against 34 frames/s: OpenCV seeks a video by jumping back to an
+earlier frame and decoding forward) and sequentially about twice as fast (about 590 against
+310 frames/s). ``batbench simulate`` therefore writes PNG folders by default and FFV1 ``.mkv``
+(one file per camera, verified lossless on write) on request.
 """
 
 from __future__ import annotations
@@ -331,7 +333,9 @@ def write_image_folder(path, frames, *, compression: int = 9, start: int = 0) ->
     for n, image in enumerate(frames, start=1):
         image = _as_gray(image, path)
         index = start + n - 1
-        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(compression),
+                                               cv2.IMWRITE_PNG_STRATEGY,
+                                               cv2.IMWRITE_PNG_STRATEGY_FILTERED])
         if not ok:
             raise SequenceError(f"{path}: PNG encoding of frame {index} failed")
         tmp = path / f".{index:06d}.png.tmp"

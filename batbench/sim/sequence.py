@@ -4,7 +4,7 @@
 
 * ``sequence.toml`` (with a ``[simulation]`` table: seed and every configuration used),
 * ``calibration.toml`` (``batbench.io.write_calibration``),
-* ``cam0.mkv`` ... lossless FFV1 videos (verified on write) or ``cam0/000000.png`` folders,
+* ``cam0/000000.png`` ... folders (default) or ``cam0.mkv`` ... lossless FFV1 videos,
 * ``truth.nc`` (``q``, ``joint_angle`` in degrees, ``marker_xyz``, the true 2D ``uv`` of every
   marker, in or out of view, and ``visible`` as decided by the renderer's depth test),
 * ``observations.nc``: the true 2D positions plus Gaussian noise (``observation_sigma`` px)
@@ -23,6 +23,7 @@ import dataclasses
 import os
 import shutil
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,7 +76,9 @@ class SimulationConfig:
     click_frame : int
         Frame of the clicks.
     video : str
-        ``"mkv"`` (FFV1, lossless) or ``"png"`` (one folder of images per camera).
+        ``"png"`` (one folder of PNG images per camera, the default: fast random access) or
+        ``"mkv"`` (one lossless FFV1 video per camera, about 20% smaller); see
+        :mod:`batbench.io.video` for the measurements.
     name : str
         Sequence name (default: the output folder's name).
     """
@@ -94,7 +97,7 @@ class SimulationConfig:
     miss_rate: float = 0.1
     click_sigma: float = 1.5
     click_frame: int = 0
-    video: str = "mkv"
+    video: str = "png"
     name: str = ""
 
     def __post_init__(self):
@@ -259,10 +262,14 @@ def simulate(out, config: SimulationConfig | None = None, *, overwrite: bool = F
                     w.abort()
                 raise
         else:
-            for f, rendered in enumerate(bar):
-                for k, v in enumerate(video_names):
-                    write_image_folder(tmp / v, [rendered.images[k]], start=f)
-                visible[f], uv[f] = rendered.visible, rendered.uv
+            # PNG encoding releases the GIL: one thread per camera
+            with ThreadPoolExecutor(max_workers=n_cam) as pool:
+                for f, rendered in enumerate(bar):
+                    jobs = [pool.submit(write_image_folder, tmp / v, [rendered.images[k]],
+                                        start=f) for k, v in enumerate(video_names)]
+                    visible[f], uv[f] = rendered.visible, rendered.uv
+                    for job in jobs:
+                        job.result()
         bar.close()
 
         frame_index = np.arange(n_frames)
