@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import tomllib
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -223,3 +224,22 @@ def test_cli_simulate(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     assert main(["simulate", "--out", str(out), "--frames", "3", "--quiet"]) == 2
     assert "not empty" in capsys.readouterr().err
+
+
+SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "sample_flight"
+
+
+@pytest.mark.skipif(not SAMPLE.is_dir(), reason="data_samples/sample_flight is not in this tree")
+def test_bundled_sample():
+    size = sum(f.stat().st_size for f in SAMPLE.rglob("*") if f.is_file())
+    assert size <= 25e6
+    seq = open_sequence(SAMPLE)
+    assert seq.n_frames >= 200 and len(seq.camera_names) == 4
+    assert all(cam.size == (1024, 1024) for cam in seq.rig)
+    truth = seq.truth
+    xyz = truth.marker_xyz.values
+    uv = seq.rig.project(xyz)
+    np.testing.assert_allclose(truth.uv.values, uv, atol=1e-9)
+    assert np.all(seq.rig.in_image(uv))                  # the whole flight is in view
+    assert seq.frames("cam3", seq.n_frames - 1).shape == (1024, 1024)
+    assert seq.observations.attrs["click_frame"] == 0
