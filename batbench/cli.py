@@ -97,7 +97,8 @@ COMMANDS: tuple[Command, ...] = (
             _simulate_arguments, _simulate,
             description="Simulate a bat flight (bat52, flapping forward flight), render it in "
                         "a camera rig and write a sequence folder: sequence.toml, "
-                        "calibration.toml, lossless videos, truth.nc and observations.nc."),
+                        "calibration.toml, lossless frames (PNG folders or FFV1 videos), "
+                        "truth.nc and observations.nc."),
 )
 
 

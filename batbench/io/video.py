@@ -123,8 +123,8 @@ class VideoFrames:
             raise SequenceError(f"{self.path}: cannot decode frame {index} (truncated or "
                                 "damaged video)")
         self._next = index + 1
-        if image.ndim == 3:                 # a colour video: keep one channel
-            image = image[..., 0]
+        if image.ndim == 3:                 # decoded as BGR: back to gray (exact for gray)
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         return np.ascontiguousarray(image)
 
     def __len__(self) -> int:
