@@ -3,7 +3,10 @@
 from batbench.tracker.config import ProcessNoise, TrackerConfig
 from batbench.tracker.dynamics import StateLayout, estimate_process_noise
 from batbench.tracker.initialize import InitialFit, InitializationError, fit_initial_pose
-from batbench.tracker.tracker import Tracker, TrackerStateError
+from batbench.tracker.tracker import MarkerEvidence, Tracker, TrackerStateError
 
-__all__ = ["Tracker", "TrackerConfig", "ProcessNoise", "TrackerStateError", "StateLayout",
-           "InitialFit", "InitializationError", "fit_initial_pose", "estimate_process_noise"]
+__all__ = [
+    "Tracker", "MarkerEvidence", "TrackerConfig", "ProcessNoise", "TrackerStateError",
+    "StateLayout", "InitialFit", "InitializationError", "fit_initial_pose",
+    "estimate_process_noise",
+]

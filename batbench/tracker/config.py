@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import tomllib
 from dataclasses import dataclass, field
+from importlib import resources
 
 import tomli_w
 
@@ -38,7 +39,9 @@ class ProcessNoise:
     """Acceleration noise per group of DOF (paper eq. 7), as a continuous white-noise density.
 
     Each value ``sigma`` is the square root of the spectral density of the acceleration: over one
-    step ``dt`` the velocity variance grows by ``sigma**2 * dt``. Units: m s^-1.5 for the body
+    step ``dt`` the velocity variance grows by ``sigma**2 * dt``. ``per_dof`` holds
+    ``(name, sigma)`` pairs that override the group value for one entry; a name without side
+    prefix (``"hip_rotation"``) applies to both sides. Units: m s^-1.5 for the body
     position, s^-1.5 for quaternion entries, rad s^-1.5 for joint angles. The defaults were
     estimated with :func:`batbench.tracker.estimate_process_noise` from simulated flights of
     seeds other than the ones tests use (see ``benchmarks/estimate_process_noise.py``), rounded up.
@@ -54,8 +57,25 @@ class ProcessNoise:
     legs: float = 300.0
     other: float = 300.0
     scale: float = 1e-4          # the size factor: a near-constant state (random walk, s^-0.5)
+    per_dof: tuple[tuple[str, float], ...] = ()
+
+    @classmethod
+    def for_model(cls, name: str) -> ProcessNoise:
+        """Defaults estimated for a shipped model (``process_noise_<name>.toml``), or groups."""
+        path = resources.files("batbench.tracker").joinpath(f"process_noise_{name}.toml")
+        if not path.is_file():
+            return cls()
+        data = tomllib.loads(path.read_text())
+        return cls(per_dof=tuple((k, float(v)) for k, v in data["per_dof"].items()))
 
     def for_dof(self, name: str) -> float:
+        """Noise level of one pose entry: its own value in ``per_dof`` or its group's."""
+        own = dict(self.per_dof)
+        if name in own:
+            return float(own[name])
+        side_free = name.split("_", 1)[1] if name.startswith(("left_", "right_")) else None
+        if side_free in own:
+            return float(own[side_free])
         return getattr(self, dof_group(name))
 
 
@@ -108,7 +128,7 @@ class TrackerConfig:
     """
 
     dynamics: str = "constant_velocity"
-    process_noise: ProcessNoise = field(default_factory=ProcessNoise)
+    process_noise: ProcessNoise = field(default_factory=lambda: ProcessNoise.for_model("bat52"))
     estimate_scale: bool = True
     marker_sigma_px: float = 0.5
     click_sigma_px: float = 1.5
@@ -140,12 +160,15 @@ class TrackerConfig:
         """The configuration as TOML text (stored in the track file's ``config`` attribute)."""
         data = dataclasses.asdict(self)
         data["initial_velocity_std"] = list(self.initial_velocity_std)
+        data["process_noise"]["per_dof"] = dict(self.process_noise.per_dof)
         return tomli_w.dumps(data)
 
     @classmethod
     def from_toml(cls, text: str) -> TrackerConfig:
         data = tomllib.loads(text)
-        noise = ProcessNoise(**data.pop("process_noise", {}))
+        noise = dict(data.pop("process_noise", {}))
+        noise["per_dof"] = tuple(noise.get("per_dof", {}).items())
+        noise = ProcessNoise(**noise)
         if "initial_velocity_std" in data:
             data["initial_velocity_std"] = tuple(data["initial_velocity_std"])
         return cls(process_noise=noise, **data)

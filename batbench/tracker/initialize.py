@@ -52,6 +52,8 @@ class InitialFit:
     cov : (n_q + 1, n_q + 1) ndarray
         Covariance of ``[q, scale]`` propagated from the clicks and the prior (eq. 6). The
         quaternion block is singular along the radial direction (the constraint).
+    cov_clicks : (n_q + 1, n_q + 1) ndarray
+        The part of ``cov`` due to the clicks alone (what re-fits of perturbed clicks show).
     residual_px : (n_camera, n_marker) ndarray
         Reprojection error of each click at ``q``, pixels (NaN where not clicked).
     rms_whitened : float
@@ -63,6 +65,7 @@ class InitialFit:
     q: np.ndarray
     scale: float
     cov: np.ndarray
+    cov_clicks: np.ndarray
     residual_px: np.ndarray
     rms_whitened: float
     unobserved: tuple[str, ...]
@@ -304,6 +307,8 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
         raise NumericalError("initialisation: the Hessian of the augmented problem is "
                              "singular; click more markers") from exc
     cov = (A / W) @ A.T                                               # A M_x Aᵀ
+    n_click = J.shape[0]
+    cov_clicks = (A[:, :n_click] / W[:n_click]) @ A[:, :n_click].T
 
     # ---- which DOFs the clicks alone do not determine
     data_info = (J.T / x_sigma**2) @ J
@@ -328,12 +333,14 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
             "to the prior)")
     if not estimate_scale:
         cov[n_q, :] = cov[:, n_q] = 0.0
+        cov_clicks[n_q, :] = cov_clicks[:, n_q] = 0.0
     residual = np.full(uv.shape[:2], np.nan)
     proj = model.marker_positions(q_star, scale=s_star)
     res = np.linalg.norm(rig.project(proj) - uv, axis=-1)
     residual[clicked] = res[clicked]
     rms = float(np.sqrt(np.mean((res[clicked] / sigma[clicked]) ** 2) / 2))  # per coordinate
-    return InitialFit(q=q_star, scale=s_star, cov=cov, residual_px=residual,
+    return InitialFit(q=q_star, scale=s_star, cov=cov, cov_clicks=cov_clicks,
+                      residual_px=residual,
                       rms_whitened=rms, unobserved=unobserved)
 
 

@@ -41,7 +41,7 @@ from batbench.tracker.dynamics import (
 from batbench.tracker.initialize import InitializationError, fit_initial_pose
 from batbench.visibility import marker_visibility
 
-__all__ = ["Tracker", "TrackerStateError"]
+__all__ = ["Tracker", "TrackerStateError", "MarkerEvidence"]
 
 
 class TrackerStateError(InputError):
@@ -85,6 +85,25 @@ class _MeasurementModel:
         return uv.reshape(uv.shape[0], -1)
 
 
+class MarkerEvidence:
+    """Marker mode: the measurements of a frame are its 2D observations (no images).
+
+    The image mode provides the same two methods from optical flow and corners
+    (:class:`batbench.tracker.images.ImageEvidence`).
+    """
+
+    name = "markers"
+
+    def measure(self, tracker, index):
+        """``uv (C, M, 2)``, ``sigma (C, M)`` px and ``source (C, M)`` of frame ``index``."""
+        _, uv, sigma, source = tracker._obs
+        return uv[index], sigma[index], source[index]
+
+    def snap(self, tracker, camera, uv, index):
+        """Without images there is nothing to snap to: the click is used as given."""
+        return uv, False
+
+
 class Tracker:
     """Track an articulated animal through a multi-camera sequence.
 
@@ -101,6 +120,8 @@ class Tracker:
         Observations Dataset (``uv``, ``sigma``, ``source`` over frame, camera, marker);
         markers may be any subset of the model's, cameras must match the rig.
     fps : float, optional
+    evidence : MarkerEvidence or ImageEvidence, optional
+        Where measurements come from; default :class:`MarkerEvidence` (``mode="markers"``).
 
     Examples
     --------
@@ -111,7 +132,7 @@ class Tracker:
     """
 
     def __init__(self, sequence=None, model="bat52", config: TrackerConfig | None = None, *,
-                 rig=None, observations=None, fps=None, title=None):
+                 rig=None, observations=None, fps=None, title=None, evidence=None):
         self.model = load_model(model) if isinstance(model, str) else model
         self.config = config or TrackerConfig()
         self.sequence = sequence
@@ -137,6 +158,7 @@ class Tracker:
         self._constraint = QuaternionConstraint(self.layout)
         self._obs = self._align_observations(observations, sequence)
         self._title = title or "batbench track"
+        self.evidence = evidence if evidence is not None else MarkerEvidence()
         self._allocate()
         self._corrections: list[_Correction] = []
         self._posteriors: dict[int, Gaussian] = {}
@@ -232,6 +254,7 @@ class Tracker:
         coords[schema.UV_AXIS_COL] = np.array(["u", "v"], dtype=str)
         attrs = schema.global_attrs(title=self._title, model=self.model.name, fps=self.fps,
                                     config=self.config.to_toml(), smoothed=0,
+                                    mode=getattr(self.evidence, "name", "markers"),
                                     state_layout=f"order={self.layout.order} "
                                                  f"scale={int(self.layout.has_scale)}")
         self._ds = schema.annotate(xr.Dataset(ds_vars, coords=coords, attrs=attrs))
@@ -444,10 +467,8 @@ class Tracker:
         """
         self._require("predicted", "measured")
         i = self._index + 1
-        _, obs_uv, obs_sigma, obs_source = self._obs
-        uv = obs_uv[i].copy()
-        sigma = np.fmax(obs_sigma[i], self.config.marker_sigma_px)
-        source = obs_source[i].copy()
+        uv, sigma, source = self.evidence.measure(self, i)
+        uv, sigma, source = uv.copy(), np.fmax(sigma, self.config.marker_sigma_px), source.copy()
         visible = self._arrays["visible"][i].astype(bool)
         if self.config.occlusion == "drop":
             uv[~visible] = np.nan
@@ -587,8 +608,10 @@ class Tracker:
         return self.update()
 
     def _snap(self, camera, uv, snap):
-        """Image mode snaps to a corner; marker mode has no image (returns the click)."""
-        return uv, False
+        if not snap:
+            return uv, False
+        target = self._index + 1 if self._stage in ("predicted", "measured") else self._index
+        return self.evidence.snap(self, camera, uv, target)
 
     def _marker_index(self, name):
         try:
