@@ -91,6 +91,145 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------ track
+def _track_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sequence", nargs="?", metavar="SEQUENCE",
+                   help="sequence folder (or use --points/--calibration)")
+    p.add_argument("--out", required=True, metavar="RESULT.nc", help="track file to write")
+    p.add_argument("--mode", choices=("auto", "images", "markers"), default="auto",
+                   help="images: track from the frames; markers: from observations.nc; "
+                        "auto: images when the sequence has frames (default)")
+    p.add_argument("--smooth", action="store_true", help="write the RTS-smoothed track")
+    p.add_argument("--start", type=int, metavar="F", help="first frame (initialised there)")
+    p.add_argument("--stop", type=int, metavar="F", help="stop before this frame")
+    p.add_argument("--points", metavar="XYPTS.csv", help="DLTdv digitised points")
+    p.add_argument("--calibration", metavar="DLTCOEFS.csv", help="DLT coefficients (11 x C)")
+    p.add_argument("--profile", metavar="PROFILE.txt", help="easyWand camera profile")
+    p.add_argument("--marker-map", metavar="MAP.toml", help="landmark -> model marker names")
+    p.add_argument("--fps", type=float, metavar="F", help="frame rate of the points file")
+    p.add_argument("--origin", choices=("bottom-left", "top-left"), default="bottom-left",
+                   help="pixel origin of the points and coefficients (DLTdv 5-7: bottom-left, "
+                        "DLTdv8: top-left); first pixel centre 1")
+    p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"),
+                   help="image size when no profile gives it")
+    p.add_argument("--xyzpts", metavar="XYZPTS.csv",
+                   help="also export the markers' 3D positions as a DLTdv xyzpts.csv")
+    p.add_argument("--allow-unobserved", action="store_true",
+                   help="initialise even when the clicks leave some joints undetermined "
+                        "(they keep the prior)")
+    p.add_argument("--model", default="bat52", help="articulated model (default bat52)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _track(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from batbench.errors import InputError
+    from batbench.model import load
+    from batbench.tracker import Tracker, TrackerConfig
+
+    model = load(args.model)
+    config = TrackerConfig(allow_unobserved=args.allow_unobserved)
+    if args.points:
+        if args.sequence:
+            raise InputError("give either a SEQUENCE folder or --points, not both")
+        if not args.calibration:
+            raise InputError("--points needs --calibration (the DLT coefficient CSV)")
+        from batbench.io import load_dltdv_recording
+
+        rec = load_dltdv_recording(args.points, args.calibration, profile=args.profile,
+                                   marker_map=args.marker_map, fps=args.fps, origin=args.origin,
+                                   size=args.size, valid_markers=model.marker_names)
+        n_mapped = rec.observations.sizes["marker"]
+        config = replace(config, min_markers_init=min(config.min_markers_init, n_mapped))
+        tracker = Tracker(model=model, config=config, rig=rec.rig,
+                          observations=rec.observations, fps=rec.observations.attrs["fps"],
+                          title=f"batbench track of {args.points}")
+    elif args.sequence:
+        from batbench.io import open_sequence
+
+        seq = open_sequence(args.sequence)
+        mode = args.mode
+        if mode == "auto":
+            mode = "images" if seq.has_frames else "markers"
+        evidence = None
+        if mode == "images":
+            from batbench.tracker.images import ImageEvidence
+
+            evidence = ImageEvidence()
+        elif seq.observations is None:
+            raise InputError(f"{args.sequence}: --mode markers needs observations.nc")
+        tracker = Tracker(seq, model=model, config=config, evidence=evidence)
+    else:
+        raise InputError("give a SEQUENCE folder, or --points and --calibration")
+    fit = tracker.initialize(frame=args.start)
+    print(f"initialised at frame {tracker.frame}: scale {fit.scale:.3f}, click residual "
+          f"{fit.rms_whitened:.2f} sigma (rms)")
+    if fit.weak:
+        print("  loosely determined at the start (std > 10 degrees): " + ", ".join(fit.weak))
+    tracker.run(stop=args.stop, progress=not args.quiet)
+    ds = tracker.ds
+    if args.smooth:
+        ds = tracker.smooth()
+    tracker.save(args.out, smoothed=args.smooth)
+    tracked = int(ds["q"].notnull().all("dof").sum())
+    print(f"wrote {args.out}: {tracked} frames tracked, {int(ds['diverged'].sum())} flagged, "
+          f"mean NIS per measurement {float((ds['nis'] / ds['n_measurements']).mean()):.2f}")
+    if args.xyzpts:
+        from batbench.io import write_dltdv_xyzpts
+
+        write_dltdv_xyzpts(args.xyzpts, list(ds["marker"].values),
+                           ds["marker_xyz"].transpose("frame", "marker", "xyz_axis").values)
+        print(f"wrote {args.xyzpts}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ info
+def _info_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", metavar="FILE.nc", help="a track, observations or truth file")
+
+
+def _info(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import xarray as xr
+
+    from batbench.errors import FormatError
+
+    path = Path(args.file)
+    if not path.exists():
+        raise FormatError(f"{path}: no such file")
+    try:
+        ds = xr.open_dataset(path)
+    except (OSError, ValueError) as exc:
+        raise FormatError(f"{path}: not a readable NetCDF file ({exc})") from None
+    with ds:
+        a = ds.attrs
+        print(f"{path}: {a.get('title', '(no title)')}")
+        print(f"  model {a.get('model', '?')}, {a.get('fps', '?')} frames/s, created "
+              f"{a.get('created', '?')}, batbench {a.get('batbench_version', '?')}")
+        print("  dimensions: " + ", ".join(f"{k}={v}" for k, v in ds.sizes.items()))
+        if "camera" in ds.coords:
+            print("  cameras: " + ", ".join(map(str, ds["camera"].values)))
+        if "q" in ds and "nis" in ds:
+            tracked = ds["q"].notnull().all("dof")
+            print(f"  tracked frames: {int(tracked.sum())} of {ds.sizes['frame']}"
+                  f" ({'smoothed' if a.get('smoothed', 0) else 'filtered'})")
+            ratio = ds["nis"] / ds["n_measurements"]
+            print(f"  mean NIS per measurement {float(ratio.mean()):.2f} (1 = consistent); "
+                  f"frames flagged as diverged: {int(ds['diverged'].sum())}")
+            if "correction" in ds.sizes:
+                print(f"  user corrections: {ds.sizes['correction']}")
+            if "joint_angle_std" in ds:
+                std = ds["joint_angle_std"].where(tracked).median()
+                print(f"  median joint-angle standard deviation {float(std):.2f} degree")
+        elif "uv" in ds:
+            seen = ds["uv"].notnull().all("uv_axis")
+            print(f"  2D points: {int(seen.sum())} of {seen.size} marker views present")
+        print("  variables: " + ", ".join(ds.data_vars))
+    return 0
+
+
 # ------------------------------------------------------------------------------ the table
 COMMANDS: tuple[Command, ...] = (
     Command("simulate", "simulate a flight and write a sequence folder",
@@ -99,6 +238,13 @@ COMMANDS: tuple[Command, ...] = (
                         "a camera rig and write a sequence folder: sequence.toml, "
                         "calibration.toml, lossless frames (PNG folders or FFV1 videos), "
                         "truth.nc and observations.nc."),
+    Command("track", "track a sequence or a DLTdv recording, write a NetCDF track",
+            _track_arguments, _track,
+            description="Track the articulated model through a sequence folder (from its "
+                        "frames or its observations.nc) or through DLTdv points with DLT "
+                        "coefficients (and an easyWand profile and a marker map), and write "
+                        "the track as NetCDF (CF attributes; plain xarray opens it)."),
+    Command("info", "summarise a batbench NetCDF file", _info_arguments, _info),
 )
 
 

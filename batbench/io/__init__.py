@@ -24,6 +24,8 @@ from batbench.io.dltdv import write_dlt_coefficients as write_dlt_coefficients
 from batbench.io.dltdv import write_dltdv_points as write_dltdv_points
 from batbench.io.dltdv import write_dltdv_xyzpts as write_dltdv_xyzpts
 from batbench.io.dltdv import write_dltdv_xyzres as write_dltdv_xyzres
+from batbench.io.recording import Recording as Recording
+from batbench.io.recording import load_dltdv_recording as load_dltdv_recording
 from batbench.io.sequence import Sequence as Sequence
 from batbench.io.sequence import open_sequence as open_sequence
 from batbench.io.sequence import read_netcdf as read_netcdf

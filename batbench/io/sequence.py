@@ -166,6 +166,11 @@ class Sequence:
         self.marker_names = tuple(str(v) for v in markers.values())
         self.marker_map = {str(k): str(v) for k, v in markers.items()}
 
+    @property
+    def has_frames(self) -> bool:
+        """Whether the sequence has frames (videos or image folders) to track from."""
+        return bool(self._readers)
+
     def __repr__(self) -> str:
         return (f"Sequence({str(self.path)!r}, cameras={list(self.camera_names)}, "
                 f"n_frames={self.n_frames}, fps={self.fps})")

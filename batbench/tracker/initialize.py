@@ -60,6 +60,9 @@ class InitialFit:
         RMS of the click residuals divided by their sigma (about 1 for a good fit).
     unobserved : tuple of str
         Degrees of freedom left to the prior (empty unless ``allow_unobserved``).
+    weak : tuple of str
+        Joints the clicks determine only loosely (standard deviation above 10 degrees); the
+        tracker refines them over the following frames.
     """
 
     q: np.ndarray
@@ -69,6 +72,7 @@ class InitialFit:
     residual_px: np.ndarray
     rms_whitened: float
     unobserved: tuple[str, ...]
+    weak: tuple[str, ...] = ()
 
 
 def kabsch(source, target):
@@ -315,9 +319,12 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     joint_var_data = np.full(n_joint, np.inf)
     diag = np.diag(data_info)[7:n_q]
     joint_var_data[diag > 0] = 1.0 / diag[diag > 0]
-    # a DOF is unobserved when the clicks leave it nearly as uncertain as the prior
+    # a DOF is unobserved when the clicks leave it nearly as uncertain as the prior (they add
+    # less than a fifth of its information); weakly determined ones are only reported
     post_std = np.sqrt(np.maximum(np.diag(cov)[7:n_q], 0))
-    unobserved_idx = np.flatnonzero(post_std > 0.5 * prior_std)
+    unobserved_idx = np.flatnonzero(post_std > 0.9 * prior_std)
+    weak = tuple(model.joint_names[i] for i in np.flatnonzero(
+        (post_std > np.radians(10)) & (post_std <= 0.9 * prior_std)))
     unobserved = tuple(model.joint_names[i] for i in unobserved_idx)
     if unobserved and not allow_unobserved:
         needed = _markers_for(model, q_star, unobserved_idx, views)
@@ -340,8 +347,7 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     residual[clicked] = res[clicked]
     rms = float(np.sqrt(np.mean((res[clicked] / sigma[clicked]) ** 2) / 2))  # per coordinate
     return InitialFit(q=q_star, scale=s_star, cov=cov, cov_clicks=cov_clicks,
-                      residual_px=residual,
-                      rms_whitened=rms, unobserved=unobserved)
+                      residual_px=residual, rms_whitened=rms, unobserved=unobserved, weak=weak)
 
 
 def _markers_for(model, q, joint_idx, views):
