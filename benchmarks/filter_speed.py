@@ -67,9 +67,9 @@ class SyntheticBat:
         self.n_x = 2 * self.n_q
         self.n_markers = n_markers
         self.n_z = 2 * n_cameras * n_markers
-        self.mixing = rng.standard_normal((n_joints, 3 * n_markers)) / np.sqrt(n_joints)
-        self.phase = rng.uniform(0, 2 * np.pi, 3 * n_markers)
-        self.arm = rng.uniform(0.05, 0.2, 3 * n_markers)  # m
+        # marker offsets (x rows, then y, then z; markers within) mix the joints' sines, in m
+        self.mixing = 0.1 * rng.standard_normal((3 * n_markers, n_joints)) / np.sqrt(n_joints)
+        self.joint_phase = rng.uniform(0, 2 * np.pi, n_joints)
         # cameras on a circle of radius 3 m, 1 m up, looking at the origin
         azimuths = np.linspace(0, 2 * np.pi, n_cameras, endpoint=False)
         rotations, translations = [], []
@@ -82,28 +82,65 @@ class SyntheticBat:
             rotation = np.stack([right, down, forward])  # world -> camera
             rotations.append(rotation)
             translations.append(-rotation @ centre)
-        self.rotations = np.array(rotations)  # (n_cameras, 3, 3)
-        self.translations = np.array(translations)  # (n_cameras, 3)
+        self.n_cameras = n_cameras
+        self.stacked_rotations = np.concatenate(rotations)  # (3 n_cameras, 3), world -> cameras
+        self.translations = np.concatenate(translations)[:, None]  # (3 n_cameras, 1)
         self.focal, self.centre = 1000.0, np.array([640.0, 512.0])  # px
 
     def transition(self, x):
         """Positions advance by the rates; rates feel a weak nonlinear restoring force."""
         q, rate = x[..., : self.n_q], x[..., self.n_q :]
-        return np.concatenate([q + DT * rate, rate - DT * 2.0 * np.sin(q)], axis=-1)
+        moved = np.empty_like(x)
+        np.multiply(rate, DT, out=moved[..., : self.n_q])
+        moved[..., : self.n_q] += q
+        np.sin(q, out=moved[..., self.n_q :])
+        moved[..., self.n_q :] *= -2.0 * DT
+        moved[..., self.n_q :] += rate
+        return moved
 
     def markers(self, x):
-        """3D points ``(..., n_markers, 3)`` in metres."""
-        q = x[..., : self.n_q]
-        offsets = self.arm * np.sin(q[..., 3:] @ self.mixing + self.phase)
-        return q[..., None, :3] + offsets.reshape(*x.shape[:-1], self.n_markers, 3)
+        """3D points ``(3, n_markers, n_batch)`` in metres for states ``(..., n_x)``."""
+        q = x.reshape(-1, self.n_x)[:, : self.n_q]  # (n_batch, n_q)
+        angles = q[:, 3:] + self.joint_phase
+        np.sin(angles, out=angles)  # (n_batch, n_joints)
+        points = (self.mixing @ angles.T).reshape(3, self.n_markers, -1)
+        points += q[:, :3].T[:, None, :]
+        return points
 
     def measure(self, x):
-        """Pinhole projections ``(..., n_z)`` in pixels (camera-major, then marker, then u v)."""
-        points = self.markers(x)
-        camera = np.einsum("cij,...mj->...cmi", self.rotations, points)
-        camera = camera + self.translations[:, None, :]
-        pixels = self.focal * camera[..., :2] / camera[..., 2:3] + self.centre
+        """Pinhole projections ``(..., n_z)`` in pixels, ordered camera, marker, (u, v)."""
+        points = self.markers(x)  # (3, n_markers, n_batch)
+        n_batch = points.shape[2]
+        camera = self.stacked_rotations @ points.reshape(3, -1)
+        camera += self.translations
+        camera = camera.reshape(self.n_cameras, 3, self.n_markers, n_batch)
+        scale = np.divide(self.focal, camera[:, 2])  # (n_cameras, n_markers, n_batch)
+        pixels = np.empty((n_batch, self.n_cameras, self.n_markers, 2))
+        for axis in (0, 1):  # u, v
+            projected = camera[:, axis]
+            projected *= scale
+            projected += self.centre[axis]
+            np.copyto(pixels[..., axis], projected.transpose(2, 0, 1))
         return pixels.reshape(*x.shape[:-1], self.n_z)
+
+
+    # filterpy calls its functions once per sigma point: give it the same model written for
+    # one state (checked against the batched functions in main) so it is not slowed down by
+    # batch bookkeeping.
+    def transition_point(self, x):
+        """:meth:`transition` for one state ``(n_x,)``."""
+        q, rate = x[: self.n_q], x[self.n_q :]
+        return np.concatenate([q + DT * rate, rate - DT * 2.0 * np.sin(q)])
+
+    def measure_point(self, x):
+        """:meth:`measure` for one state ``(n_x,)``."""
+        q = x[: self.n_q]
+        offsets = self.mixing @ np.sin(q[3:] + self.joint_phase)
+        points = offsets.reshape(3, self.n_markers).T + q[:3]  # (n_markers, 3)
+        camera = (points @ self.stacked_rotations.T + self.translations[:, 0]).reshape(
+            self.n_markers, self.n_cameras, 3)
+        pixels = self.focal * camera[..., :2] / camera[..., 2:] + self.centre
+        return pixels.transpose(1, 0, 2).reshape(self.n_z)
 
 
 def main() -> int:
@@ -124,33 +161,42 @@ def main() -> int:
 
     scheme = ScaledUnscentedTransform(alpha=1.0, beta=2.0, kappa=0.0)
     chol_process_noise = np.diag(process_std)
-    ours, our_times = [], []
+    ours, our_times, our_cpu = [], [], []
     estimate = initial
     for z in measurements:
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         predicted = predict(estimate, model.transition, chol_process_noise, scheme=scheme)
         estimate = update(predicted, z, model.measure, pixel_std, scheme=scheme).posterior
         our_times.append(time.perf_counter() - start)
+        our_cpu.append(time.process_time() - start_cpu)
         ours.append(estimate)
 
+    probe = initial.mean + initial.chol_cov @ rng.standard_normal(n_x)
+    for batched, single in ((model.measure, model.measure_point),
+                            (model.transition, model.transition_point)):
+        assert np.allclose(batched(probe[None])[0], single(probe), rtol=1e-13, atol=1e-9)
     points = MerweScaledSigmaPoints(n_x, alpha=1.0, beta=2.0, kappa=0.0)
-    reference = UnscentedKalmanFilter(dim_x=n_x, dim_z=n_z, dt=DT, hx=model.measure,
-                                      fx=lambda x, dt: model.transition(x), points=points)
+    reference = UnscentedKalmanFilter(dim_x=n_x, dim_z=n_z, dt=DT, hx=model.measure_point,
+                                      fx=lambda x, dt: model.transition_point(x), points=points)
     reference.x = initial.mean.copy()
     reference.P = initial.covariance
     reference.Q = np.diag(process_std**2)
     reference.R = np.diag(pixel_std**2)
-    reference_times, max_rel_diff = [], 0.0
+    reference_times, reference_cpu, max_rel_diff = [], [], 0.0
     for z, our_estimate in zip(measurements, ours, strict=True):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         reference.predict()
         reference.update(z)
         reference_times.append(time.perf_counter() - start)
+        reference_cpu.append(time.process_time() - start_cpu)
         for a, b in ((our_estimate.mean, reference.x), (our_estimate.covariance, reference.P)):
             max_rel_diff = max(max_rel_diff, float(np.max(np.abs(a - b)) / np.max(np.abs(b))))
 
-    ours_ms = 1e3 * statistics.median(our_times[ARGS.warmup :])
-    reference_ms = 1e3 * statistics.median(reference_times[ARGS.warmup :])
+    def median_ms(samples):
+        return 1e3 * statistics.median(samples[ARGS.warmup :])
+
+    ours_ms, reference_ms = median_ms(our_times), median_ms(reference_times)
+    ours_cpu_ms, reference_cpu_ms = median_ms(our_cpu), median_ms(reference_cpu)
     summary = {
         "n_x": n_x,
         "n_z": n_z,
@@ -161,11 +207,16 @@ def main() -> int:
         "filterpy_median_ms": round(reference_ms, 4),
         "speedup_vs_filterpy": round(reference_ms / ours_ms, 2),
         "max_rel_diff_vs_filterpy": max_rel_diff,
+        # process CPU time: the same ratio without the waits of a shared machine
+        "median_cpu_ms": round(ours_cpu_ms, 4),
+        "filterpy_median_cpu_ms": round(reference_cpu_ms, 4),
+        "speedup_cpu_vs_filterpy": round(reference_cpu_ms / ours_cpu_ms, 2),
     }
     print(f"square-root UKF predict+update, n_x={n_x}, n_z={n_z}, {2 * n_x + 1} sigma points, "
           f"{ARGS.repeats} steps, BLAS threads {ARGS.blas_threads or 'default'}")
-    print(f"  batbench  median {ours_ms:8.3f} ms/step")
-    print(f"  filterpy  median {reference_ms:8.3f} ms/step   speedup {reference_ms / ours_ms:.1f}x")
+    print(f"  batbench  median {ours_ms:8.3f} ms/step  (CPU {ours_cpu_ms:.3f} ms)")
+    print(f"  filterpy  median {reference_ms:8.3f} ms/step  (CPU {reference_cpu_ms:.3f} ms)   "
+          f"speedup {reference_ms / ours_ms:.1f}x (CPU {reference_cpu_ms / ours_cpu_ms:.1f}x)")
     print(f"  max relative difference of the estimates: {max_rel_diff:.2e}")
     if ARGS.json:
         print(json.dumps(summary))

@@ -222,6 +222,36 @@ def test_filter_equals_exact_kalman_filter_with_missing_rows(scheme, noise_form)
     assert np.all(np.isnan(result.innovation[~np.isfinite(p["z"])]))
 
 
+@pytest.mark.parametrize("alpha", [1.0, 0.5], ids=["information-form", "array-form"])
+def test_innovation_factor_equals_dense_innovation_covariance(alpha):
+    p = linear_problem(12, missing=0.0)
+    prior = p["initial"]
+    result = update(prior, p["z"][0], lambda x: x @ p["H"].T, p["chol_R"],
+                    scheme=ScaledUnscentedTransform(alpha=alpha))
+    expected = p["H"] @ prior.covariance @ p["H"].T + p["chol_R"] @ p["chol_R"].T
+    factor = result.chol_innovation_cov
+    assert not np.triu(factor, 1).any() and np.all(np.diag(factor) > 0)
+    np.testing.assert_allclose(factor @ factor.T, expected, rtol=1e-12)
+    assert result.chol_innovation_cov is factor  # computed once
+
+
+def test_per_step_measurement_std_equals_constant_noise():
+    p = linear_problem(13)
+    std = np.array([0.3, 0.5, 0.7])
+    ukf = SquareRootUKF(lambda x: x @ p["F"].T, lambda x: x @ p["H"].T, p["chol_Q"],
+                        measurement_noise=std)
+    constant = ukf.filter(p["initial"], p["z"])
+    per_step = ukf.filter(p["initial"], p["z"],
+                          measurement_std=np.where(np.isfinite(p["z"]), std, np.nan))
+    np.testing.assert_allclose(per_step.posteriors.mean, constant.posteriors.mean, rtol=1e-13)
+    doubled = ukf.filter(p["initial"], p["z"], measurement_std=np.broadcast_to(2 * std,
+                                                                                 p["z"].shape))
+    assert np.all(doubled.posteriors.std[1:] > constant.posteriors.std[1:])
+    with pytest.raises(InputError, match="not both"):
+        ukf.filter(p["initial"], p["z"], measurement_noise=std,
+                   measurement_std=np.ones(p["z"].shape))
+
+
 def test_augmented_noise_equals_additive_kalman_filter():
     p = linear_problem(4)
     n, n_w = 4, 2

@@ -102,6 +102,18 @@ class Gaussian:
         return cls(mean, chol_cov)
 
     @classmethod
+    def _from_trusted_factor(cls, mean: np.ndarray, chol_cov: np.ndarray) -> Gaussian:
+        """Wrap arrays a filter step just built (finite, lower, positive diagonal) unchecked.
+
+        The filter's own results are lower triangular by construction and their diagonal has
+        been checked; skipping the O(n^2) validation saves a tenth of a bat-sized step.
+        """
+        gaussian = object.__new__(cls)
+        object.__setattr__(gaussian, "mean", mean)
+        object.__setattr__(gaussian, "chol_cov", chol_cov)
+        return gaussian
+
+    @classmethod
     def stack(cls, gaussians: Sequence[Gaussian]) -> Gaussian:
         """Stack Gaussians of the same dimension along a new leading (batch) axis."""
         return cls(

@@ -26,7 +26,7 @@ __all__ = [
 ]
 
 _EPS = np.finfo(float).eps
-_BLOCK = 32  # block size of dtpqrt; 16 to 32 is fastest at the bat's sizes (benchmarks/)
+_BLOCK = 16  # block size of dtpqrt: 8 to 16 is fastest at the bat's sizes (n = 106, n_z = 256)
 
 
 def solve_triangular(
@@ -109,7 +109,9 @@ def condition_estimate(chol_factor: np.ndarray) -> float:
     return float((diagonal.max() / smallest) ** 2)
 
 
-def check_nonsingular(chol_factor: np.ndarray, *, step: str, what: str) -> None:
+def check_nonsingular(
+    chol_factor: np.ndarray, *, step: str, what: str, diagonal_only: bool = False
+) -> None:
     """Raise unless ``chol_factor`` is finite with a diagonal above ``n * eps * max|diag|``.
 
     Parameters
@@ -118,6 +120,8 @@ def check_nonsingular(chol_factor: np.ndarray, *, step: str, what: str) -> None:
         Lower-triangular factor.
     step, what : str
         Filter step and the name of the covariance, for the error message.
+    diagonal_only : bool, default False
+        Check only the diagonal for finiteness (when the rest is finite by construction).
 
     Raises
     ------
@@ -128,7 +132,7 @@ def check_nonsingular(chol_factor: np.ndarray, *, step: str, what: str) -> None:
     diagonal = np.abs(np.diagonal(chol_factor))
     if diagonal.size == 0:
         return
-    if not np.all(np.isfinite(chol_factor)):
+    if not np.all(np.isfinite(diagonal if diagonal_only else chol_factor)):
         raise FactorizationError(
             f"{step}: the {what} factor is not finite (NaN or inf in the sigma points or the "
             "noise factor). Check the model functions and the noise.",
@@ -146,10 +150,15 @@ def check_nonsingular(chol_factor: np.ndarray, *, step: str, what: str) -> None:
         )
 
 
-def _upper_to_lower(upper: np.ndarray) -> np.ndarray:
-    """Lower factor with a non-negative diagonal from an upper-triangular QR factor ``R``."""
+def _upper_to_lower(upper: np.ndarray, *, clean: bool = True) -> np.ndarray:
+    """Lower factor with a non-negative diagonal from an upper-triangular QR factor ``R``.
+
+    ``clean=False`` when the entries below the diagonal are known zeros (``dtpqrt`` leaves
+    those of its triangular block untouched).
+    """
     signs = np.where(np.diagonal(upper) < 0, -1.0, 1.0)
-    return np.triu(upper * signs[:, None]).T
+    signed = upper * signs[:, None]
+    return (np.triu(signed) if clean else signed).T
 
 
 def _as_fortran(array: np.ndarray) -> np.ndarray:
@@ -162,6 +171,7 @@ def lower_factor_from_rows(
     lower_block: np.ndarray | None = None,
     step: str = "lower_factor_from_rows",
     allow_singular: bool = False,
+    owned_rows: bool = False,
 ) -> np.ndarray:
     """Lower factor ``L`` with ``L @ L.T = rows.T @ rows + lower_block @ lower_block.T``, by QR.
 
@@ -170,11 +180,15 @@ def lower_factor_from_rows(
     rows : (m, d) array_like
         Dense rows, e.g. weighted sigma-point deviations ``sqrt(w_i) (y_i - mean)``.
     lower_block : (d, d) array_like, optional
-        A lower-triangular factor added to the sum (e.g. a noise factor); its zeros are skipped.
+        A lower-triangular factor added to the sum (e.g. a noise factor); its zeros are skipped
+        and its upper triangle is ignored.
     step : str
         Name of the filter step, used in errors.
     allow_singular : bool, default False
         Return a singular (positive semi-definite) factor instead of raising.
+    owned_rows : bool, default False
+        ``rows`` is a Fortran-ordered scratch array the caller gives up: it is overwritten
+        instead of copied.
 
     Returns
     -------
@@ -195,25 +209,27 @@ def lower_factor_from_rows(
     True
     """
     rows = np.asarray(rows, dtype=float)
+    owned_rows = owned_rows and rows.flags.f_contiguous
     if rows.ndim != 2:
         raise ValueError(f"rows must be a 2-D array (m, d); got shape {rows.shape}")
     n_col = rows.shape[1]
     if lower_block is None:
         top = np.zeros((n_col, n_col), order="F")
     else:
-        top = np.array(np.asarray(lower_block, dtype=float).T, order="F")  # upper, own copy
+        top = np.asfortranarray(np.tril(lower_block).T)  # upper triangle ignored; own copy
     if rows.shape[0] == 0 or n_col == 0:
         upper = top
     else:
         upper, _, _, info = lapack.dtpqrt(
-            0, min(_BLOCK, n_col), top, np.array(rows, order="F"), overwrite_a=1, overwrite_b=1
+            0, min(_BLOCK, n_col), top, rows if owned_rows else np.array(rows, order="F"),
+            overwrite_a=1, overwrite_b=1,
         )
         if info != 0:  # pragma: no cover - LAPACK argument errors only
             raise FactorizationError(
                 f"{step}: LAPACK dtpqrt failed (info={info}).", step=step,
                 condition_estimate=float("nan"),
             )
-    lower = _upper_to_lower(upper)
+    lower = _upper_to_lower(upper, clean=False)  # top was upper triangular
     if not allow_singular or not np.all(np.isfinite(lower)):
         check_nonsingular(lower, step=step, what="result")
     return lower
@@ -275,7 +291,7 @@ def joint_factor_from_rows(
     else:
         upper = top
     signs = np.where(np.diagonal(upper) < 0, -1.0, 1.0)
-    chol_output = np.triu(upper * signs[:, None]).T
+    chol_output = (upper * signs[:, None]).T  # top was upper triangular
     check_nonsingular(chol_output, step=step, what="output")
     cross = (cross_rows * signs[:, None]).T
     chol_conditional = _lower_from_dense_rows(remainder, n_in)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
@@ -126,14 +127,11 @@ class ScaledUnscentedTransform:
         return float(np.sqrt(self._spread_squared(n_state)))
 
     def weights(self, n_state: int) -> SigmaWeights:
-        """Mean and covariance weights ``(2 n + 1,)`` for a state of dimension ``n_state``."""
-        spread_squared = self._spread_squared(n_state)
-        lambda_ = spread_squared - n_state
-        mean = np.full(2 * n_state + 1, 0.5 / spread_squared)
-        covariance = mean.copy()
-        mean[0] = lambda_ / spread_squared
-        covariance[0] = mean[0] + 1.0 - self.alpha**2 + self.beta
-        return SigmaWeights(mean, covariance)
+        """Mean and covariance weights ``(2 n + 1,)`` for a state of dimension ``n_state``.
+
+        The arrays are shared between calls and read-only.
+        """
+        return _scaled_weights(self.alpha, self.beta, self.kappa, n_state)
 
     def sigma_points(self, gaussian: Gaussian) -> SigmaPoints:
         """Sigma points ``(2 n + 1, n)`` of one Gaussian and their weights."""
@@ -149,3 +147,16 @@ class ScaledUnscentedTransform:
         np.add(gaussian.mean, offsets, out=points[1 : n_state + 1])
         np.subtract(gaussian.mean, offsets, out=points[n_state + 1 :])
         return SigmaPoints(points, self.weights(n_state))
+
+
+@lru_cache(maxsize=64)
+def _scaled_weights(alpha: float, beta: float, kappa: float, n_state: int) -> SigmaWeights:
+    spread_squared = ScaledUnscentedTransform(alpha, beta, kappa)._spread_squared(n_state)
+    lambda_ = spread_squared - n_state  # n + lambda = alpha^2 (n + kappa), formed exactly
+    mean = np.full(2 * n_state + 1, 0.5 / spread_squared)
+    covariance = mean.copy()
+    mean[0] = lambda_ / spread_squared
+    covariance[0] = mean[0] + 1.0 - alpha**2 + beta
+    mean.flags.writeable = False
+    covariance.flags.writeable = False
+    return SigmaWeights(mean, covariance)

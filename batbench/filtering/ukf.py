@@ -33,7 +33,11 @@ from batbench.filtering.linalg import (
     lower_factor_from_rows,
     solve_triangular,
 )
-from batbench.filtering.sigma_points import ScaledUnscentedTransform, SigmaPoints
+from batbench.filtering.sigma_points import (
+    ScaledUnscentedTransform,
+    SigmaPoints,
+    SigmaPointScheme,
+)
 from batbench.filtering.smoother import smooth
 
 __all__ = [
@@ -48,7 +52,7 @@ __all__ = [
 ]
 
 DEFAULT_SCHEME = ScaledUnscentedTransform()
-_INFORMATION_BLOCK = 32  # dtpqrt block size of the information-form update
+_INFORMATION_BLOCK = 16  # dtpqrt block size of the information-form update (fastest)
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 Transition = Callable[[np.ndarray], np.ndarray]
@@ -175,11 +179,17 @@ def _single(gaussian: Gaussian, name: str) -> Gaussian:
 
 def _noise_factor(noise, n_dim: int, *, name: str) -> np.ndarray:
     """Lower factor ``(n, n)`` from a std vector ``(n,)`` or a lower factor ``(n, n)``."""
+    noise = _checked_noise(noise, n_dim, name=name)
+    return np.diag(noise) if noise.ndim == 1 else noise
+
+
+def _checked_noise(noise, n_dim: int, *, name: str) -> np.ndarray:
+    """A std vector ``(n,)`` or lower factor ``(n, n)``, validated, as given."""
     noise = np.asarray(noise, dtype=float)
     if noise.shape == (n_dim,):
         if not (np.all(np.isfinite(noise)) and np.all(noise >= 0)):
             raise InputError(f"{name} (standard deviations) must be finite and >= 0.")
-        return np.diag(noise)
+        return noise
     if noise.shape == (n_dim, n_dim):
         if not np.all(np.isfinite(noise)):
             raise InputError(f"{name} must be finite.")
@@ -255,7 +265,12 @@ class _Propagation:
     sigma: SigmaPoints
     mean: np.ndarray
     deviations: np.ndarray
-    state_deviations: np.ndarray
+    prior_mean: np.ndarray
+
+    @property
+    def state_deviations(self) -> np.ndarray:
+        """Sigma points minus the prior mean, state part ``(n_sigma, n_x)``."""
+        return self.sigma.points[:, : self.prior_mean.size] - self.prior_mean
 
 
 def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Propagation:
@@ -282,7 +297,7 @@ def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Pro
         sigma=sigma,
         mean=mean,
         deviations=propagated - mean,
-        state_deviations=sigma.points[:, :n_x] - prior.mean,
+        prior_mean=prior.mean,
     )
 
 
@@ -348,7 +363,8 @@ def predict(
     positive, negative, all_positive = _weight_split(weights)
     rows = _weighted_rows(propagation.deviations, weights, positive, all_positive)
     factor = lower_factor_from_rows(
-        rows, lower_block=noise, step=f"{step}: factor of the predicted covariance"
+        rows, lower_block=noise, step=f"{step}: factor of the predicted covariance",
+        owned_rows=True,
     )
     for index in negative:
         factor = cholupdate(
@@ -356,7 +372,7 @@ def predict(
             step=f"{step}: downdate by sigma point {index} (covariance weight "
                  f"{weights[index]:.3g})",
         )
-    return Gaussian(propagation.mean, factor)
+    return Gaussian._from_trusted_factor(propagation.mean, factor)
 
 
 def predict_with_record(
@@ -394,21 +410,24 @@ def predict_with_record(
     )
     weights = propagation.sigma.weights.covariance
     positive, negative, all_positive = _weight_split(weights)
+    state_deviations = propagation.state_deviations
     chol_pred, cross, chol_backward = joint_factor_from_rows(
         _weighted_rows(propagation.deviations, weights, positive, all_positive),
-        _weighted_rows(propagation.state_deviations, weights, positive, all_positive),
+        _weighted_rows(state_deviations, weights, positive, all_positive),
         output_noise=noise,
         step=f"{step}: joint factor of the predicted and current state",
     )
     for index in negative:
         chol_pred, cross, chol_backward = _joint_downdate(
             chol_pred, cross, chol_backward, propagation.deviations[index],
-            propagation.state_deviations[index], weights[index],
+            state_deviations[index], weights[index],
             step=f"{step}: downdate by sigma point {index} (covariance weight "
                  f"{weights[index]:.3g})",
         )
     gain = solve_triangular(chol_pred, cross, lower=True, right=True)  # cross S^-1
-    return PredictionRecord(Gaussian(propagation.mean, chol_pred), gain, chol_backward)
+    return PredictionRecord(
+        Gaussian._from_trusted_factor(propagation.mean, chol_pred), gain, chol_backward
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -493,8 +512,7 @@ def update(
         raise InputError(f"measurement must have shape (n_z,); got {measurement.shape}.")
     n_z = measurement.shape[0]
     mask = _resolve_mask(measurement, mask)
-    noise = np.asarray(measurement_noise, dtype=float)
-    noise_factor = _noise_factor(noise, n_z, name="measurement_noise")
+    noise = _checked_noise(measurement_noise, n_z, name="measurement_noise")
     sigma = scheme.sigma_points(prior)
     predicted_rows = _evaluate(
         measurement_function, sigma.points, n_z, what="measurement function", step=step
@@ -512,43 +530,45 @@ def update(
         rows_used = predicted_rows
         predicted_used = predicted_measurement
         innovation = measurement - predicted_measurement
-        noise_used = noise_factor
-        std_used = noise if noise.ndim == 1 else None
+        noise_used = noise
     else:
         rows_used = predicted_rows[:, used]
         predicted_used = predicted_measurement[used]
         innovation = measurement[used] - predicted_used
         if noise.ndim == 1:
-            std_used = noise[used]
-            noise_used = np.diag(std_used)
+            noise_used = noise[used]
         else:
-            std_used = None
             noise_used = lower_factor_from_rows(
-                noise_factor[used].T, step=f"{step}: measurement noise of the observed rows"
+                noise[used].T, step=f"{step}: measurement noise of the observed rows"
             )
     weights = sigma.weights.covariance
+    noise_diagonal = noise_used if noise_used.ndim == 1 else np.diagonal(noise_used)
     information_form = (
-        isinstance(scheme, ScaledUnscentedTransform)
+        type(scheme) is ScaledUnscentedTransform  # its points are m and m +- c S[:, j]
         and weights[0] >= 0
-        and np.all(np.diagonal(noise_used) > 0)
+        and bool(np.all(noise_diagonal > 0))
     )
     if information_form:
         kernel = _information_update
     else:
         kernel = _array_update
     mean, chol_posterior, log_likelihood, nis, innovation_factor = kernel(
-        prior, sigma, rows_used, predicted_used, innovation, noise_used, std_used, step=step
+        prior, sigma, rows_used, predicted_used, innovation, noise_used, step=step
     )
-    posterior = _apply_constraint(constraint, Gaussian(mean, chol_posterior))
+    posterior = _apply_constraint(constraint, Gaussian._from_trusted_factor(mean, chol_posterior))
     return UpdateResult(
         posterior, innovation, log_likelihood, nis, mask, predicted_measurement,
         _innovation_factor=innovation_factor,
     )
 
 
-def _array_update(prior, sigma, rows_used, predicted_used, innovation, noise_used, std_used,
-                  *, step):
-    """General update: one QR of the joint pre-array (any weights, any scheme)."""
+def _array_update(prior, sigma, rows_used, predicted_used, innovation, noise_used, *, step):
+    """General update: one QR of the joint pre-array (any weights, any scheme).
+
+    ``noise_used`` is a std vector ``(k,)`` or a lower factor ``(k, k)`` of the rows used.
+    """
+    if noise_used.ndim == 1:
+        noise_used = np.diag(noise_used)
     weights = sigma.weights.covariance
     positive, negative, all_positive = _weight_split(weights)
     deviations = rows_used - predicted_used
@@ -576,8 +596,19 @@ def _array_update(prior, sigma, rows_used, predicted_used, innovation, noise_use
     return prior.mean + cross @ whitened, chol_posterior, log_likelihood, nis, chol_innovation
 
 
-def _information_update(prior, sigma, rows_used, predicted_used, innovation, noise_used,
-                        std_used, *, step):
+def _innovation_factor(rows_used, predicted_used, weights, noise_used, *, step):
+    """Lower factor of the innovation covariance from the sigma points' measurements (QR).
+
+    ``weights`` must be non-negative; ``noise_used`` is a std vector or a lower factor.
+    """
+    deviations = np.multiply(rows_used - predicted_used, np.sqrt(weights)[:, None], order="F")
+    noise_factor = np.diag(noise_used) if noise_used.ndim == 1 else noise_used
+    return lower_factor_from_rows(deviations, lower_block=noise_factor,
+                                  step=f"{step}: innovation factor", owned_rows=True)
+
+
+def _information_update(prior, sigma, rows_used, predicted_used, innovation, noise_used, *,
+                        step):
     """Update of the symmetric unscented transform with non-negative weights, information form.
 
     The sigma points ``m`` and ``m +- c S[:, j]`` with weights ``w0 >= 0`` and ``w = 1/(2c^2)``
@@ -597,28 +628,30 @@ def _information_update(prior, sigma, rows_used, predicted_used, innovation, noi
     n_state = prior.n_state
     n_sigma = 2 * n_state + 1
     weights = sigma.weights.covariance
-    half_pair = np.sqrt(0.5 * weights[1])
+    diagonal_noise = noise_used.ndim == 1  # standard deviations, else a lower factor
+    # scale of the pre-array's columns: whitened by the std when the noise is diagonal
+    pair_scale = np.sqrt(0.5 * weights[1]) / (noise_used if diagonal_noise else 1.0)
+    centre_scale = np.sqrt(weights[0]) / (noise_used if diagonal_noise else 1.0)
     plus, minus = rows_used[1 : n_state + 1], rows_used[n_state + 1 :]
-    rows = np.empty((n_sigma, innovation.size))
+    rows = np.empty((n_sigma, innovation.size))  # rows.T is the Fortran-ordered pre-array
     nuisance, centre, state = rows[:n_state], rows[n_state], rows[n_state + 1 :]
     np.add(plus, minus, out=nuisance)
     nuisance -= 2.0 * predicted_used
-    nuisance *= half_pair
-    np.multiply(np.sqrt(weights[0]), rows_used[0] - predicted_used, out=centre)
+    nuisance *= pair_scale
+    np.multiply(rows_used[0] - predicted_used, centre_scale, out=centre)
     np.subtract(plus[::-1], minus[::-1], out=state)
-    state *= half_pair
-    if std_used is not None:
-        whitened_rows = rows / std_used
-        whitened_innovation = innovation / std_used
-        log_det_noise = 2.0 * np.log(std_used).sum()
+    state *= pair_scale
+    if diagonal_noise:
+        whitened_innovation = innovation / noise_used
+        log_det_noise = 2.0 * np.log(noise_used).sum()
     else:
-        whitened_rows = solve_triangular(noise_used, rows, lower=True, transpose=True,
-                                         right=True)  # rows R^-T: whitened columns
+        rows = solve_triangular(noise_used, rows, lower=True, transpose=True, right=True)
         whitened_innovation = solve_triangular(noise_used, innovation, lower=True)
         log_det_noise = 2.0 * np.log(np.diagonal(noise_used)).sum()
-    identity = np.eye(n_sigma, order="F")
+    identity = np.zeros((n_sigma, n_sigma), order="F")
+    identity.ravel(order="K")[:: n_sigma + 1] = 1.0
     upper, reflectors, block_factor, info = lapack.dtpqrt(
-        0, min(_INFORMATION_BLOCK, n_sigma), identity, np.asfortranarray(whitened_rows.T),
+        0, min(_INFORMATION_BLOCK, n_sigma), identity, np.asfortranarray(rows.T),
         overwrite_a=1, overwrite_b=1,
     )
     if info == 0:
@@ -634,20 +667,23 @@ def _information_update(prior, sigma, rows_used, predicted_used, innovation, noi
             step=f"{step}: information factor",
             condition_estimate=float("nan"),
         )
-    signs = np.where(np.diagonal(upper) < 0, -1.0, 1.0)
-    upper = np.triu(upper) * signs[:, None]
     nis = float(residual[:, 0] @ residual[:, 0])
-    log_det = log_det_noise + 2.0 * np.log(np.diagonal(upper)).sum()
+    log_det = log_det_noise + 2.0 * np.log(np.abs(np.diagonal(upper))).sum()
     log_likelihood = float(-0.5 * (nis + log_det + innovation.size * _LOG_2PI))
-    coordinates = solve_triangular(upper, projected[:, 0] * signs, lower=False)
-    mean = prior.mean + prior.chol_cov @ coordinates[n_state + 1 :][::-1]
-    information_factor = upper[n_state + 1 :, n_state + 1 :][::-1, ::-1]  # lower
+    # Only the state block is needed: with U upper triangular, its trailing coordinates solve
+    # U22 u2 = q2 alone. Below its diagonal dtpqrt left the identity's zeros.
+    trailing = upper[n_state + 1 :, n_state + 1 :]
+    state_coordinates = solve_triangular(trailing, projected[n_state + 1 :, 0], lower=False)
+    mean = prior.mean + prior.chol_cov @ state_coordinates[::-1]
+    signs = np.where(np.diagonal(trailing) < 0, -1.0, 1.0)
+    information_factor = (trailing * signs[:, None])[::-1, ::-1]  # lower, positive diagonal
     chol_posterior = solve_triangular(
         information_factor, prior.chol_cov, lower=True, right=True
-    )  # S L^-1, lower triangular
-    check_nonsingular(chol_posterior, step=f"{step}: posterior factor", what="posterior")
+    )  # S L^-1, lower triangular; finite as S is, since L's singular values are >= 1
+    check_nonsingular(chol_posterior, step=f"{step}: posterior factor", what="posterior",
+                      diagonal_only=True)
     innovation_factor = partial(
-        lower_factor_from_rows, rows, lower_block=noise_used, step=f"{step}: innovation factor"
+        _innovation_factor, rows_used, predicted_used, weights, noise_used, step=step
     )
     return mean, chol_posterior, log_likelihood, nis, innovation_factor
 
@@ -774,7 +810,7 @@ class SquareRootUKF:
     measurement_function: MeasurementFunction
     chol_process_noise: np.ndarray | None = None
     measurement_noise: np.ndarray | None = None
-    scheme: object = field(default=DEFAULT_SCHEME)
+    scheme: SigmaPointScheme = field(default=DEFAULT_SCHEME)
     augmented_noise_chol: np.ndarray | None = None
     constraint: Constraint | None = None
 
