@@ -1,0 +1,131 @@
+"""``batbench track``/``info`` and the DLTdv import path, end to end (issue 5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from batbench.cameras import camera_to_dlt
+from batbench.cli import main
+from batbench.io import (
+    load_dltdv_recording,
+    open_sequence,
+    open_track,
+    read_dltdv_xyz,
+    write_dlt_coefficients,
+    write_dltdv_points,
+)
+from batbench.sim import SimulationConfig, simulate
+from batbench.tracker.baseline import triangulate_markers
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "seq"
+    simulate(out, SimulationConfig(n_frames=40, seed=33), progress=False)
+    return open_sequence(out)
+
+
+@pytest.fixture(scope="module")
+def dltdv_files(sequence, tmp_path_factory):
+    """The sequence's observations as another lab would hand them over: DLTdv 5-7 files."""
+    d = tmp_path_factory.mktemp("dltdv")
+    rig = sequence.rig
+    heights = np.array([c.size[1] for c in rig], dtype=float)
+    coefs = np.stack([camera_to_dlt(c, origin="bottom-left", index_base=1) for c in rig])
+    write_dlt_coefficients(d / "dltCoefs.csv", coefs)
+    obs = sequence.observations
+    uv = obs.uv.transpose("frame", "camera", "marker", "uv_axis").values
+    names = [f"pt{k + 1}" for k in range(uv.shape[2])]
+    write_dltdv_points(d / "xypts.csv", names, uv, origin="bottom-left", index_base=1,
+                       image_height=heights, axis_labels="XY")
+    lines = ["[markers]"] + [f'{n} = "{m}"' for n, m in zip(names, obs.marker.values,
+                                                            strict=True)]
+    (d / "map.toml").write_text("\n".join(lines) + "\n")
+    w, h = rig[0].size
+    (d / "profile.txt").write_text("".join(
+        f"{k + 1} {c.K[0, 0]:.6f} {w} {h} {c.K[0, 2] + 1:.6f} {h - c.K[1, 2]:.6f} 1 0 0 0 0 0\n"
+        for k, c in enumerate(rig)))
+    return d
+
+
+def test_track_sequence_markers_and_info(sequence, tmp_path, capsys):
+    out = tmp_path / "r.nc"
+    xyz = tmp_path / "xyzpts.csv"
+    assert main(["track", str(sequence.path), "--mode", "markers", "--out", str(out),
+                 "--smooth", "--xyzpts", str(xyz), "--quiet"]) == 0
+    ds = open_track(out)
+    assert ds.attrs["smoothed"] == 1 and int(ds.q.notnull().all("dof").sum()) == 40
+    back = read_dltdv_xyz(xyz)
+    np.testing.assert_allclose(back.xyz, ds.marker_xyz.values, atol=1e-6)
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "tracked frames: 40 of 40 (smoothed)" in text and "cameras: cam0" in text
+
+
+def test_track_dltdv_recording_matches_the_sequence(sequence, dltdv_files, tmp_path):
+    """Same 2D data through DLTdv files (bottom-left, 1-based, DLT) gives the same track."""
+    d = dltdv_files
+    out_points = tmp_path / "points.nc"
+    assert main(["track", "--points", str(d / "xypts.csv"), "--calibration",
+                 str(d / "dltCoefs.csv"), "--profile", str(d / "profile.txt"), "--marker-map",
+                 str(d / "map.toml"), "--fps", "1000", "--out", str(out_points),
+                 "--quiet"]) == 0
+    out_seq = tmp_path / "seq.nc"
+    assert main(["track", str(sequence.path), "--mode", "markers", "--out", str(out_seq),
+                 "--quiet"]) == 0
+    a, b = open_track(out_points), open_track(out_seq)
+    assert list(a.marker.values) == list(b.marker.values)
+    # the initialisations differ (clicks vs the first observed frame), so compare later frames
+    diff = np.abs(a.joint_angle.values[20:, 3:] - b.joint_angle.values[20:, 3:])
+    assert np.nanmedian(diff) < 0.3, np.nanmedian(diff)
+    truth = sequence.truth.joint_angle.values[20:, 3:]
+    assert np.sqrt(np.nanmean((a.joint_angle.values[20:, 3:] - truth) ** 2)) < 2.0
+
+
+def test_recording_conventions_round_trip(sequence, dltdv_files):
+    d = dltdv_files
+    rec = load_dltdv_recording(d / "xypts.csv", d / "dltCoefs.csv", profile=d / "profile.txt",
+                               marker_map=d / "map.toml", fps=1000)
+    want = sequence.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
+    got = rec.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
+    np.testing.assert_allclose(got, want, atol=2e-6)          # %.6f in the CSV
+    for cam, ref in zip(rec.rig, sequence.rig, strict=True):
+        np.testing.assert_allclose(cam.P / cam.P[2, 3], ref.P / ref.P[2, 3], rtol=1e-6,
+                                   atol=1e-6)
+
+
+def test_import_errors_are_specific(dltdv_files, tmp_path, capsys):
+    d = dltdv_files
+    bad_map = tmp_path / "bad.toml"
+    bad_map.write_text('[markers]\npt1 = "left_wingtip"\n')
+    code = main(["track", "--points", str(d / "xypts.csv"), "--calibration",
+                 str(d / "dltCoefs.csv"), "--profile", str(d / "profile.txt"), "--marker-map",
+                 str(bad_map), "--out", str(tmp_path / "x.nc"), "--quiet"])
+    assert code == 2 and "left_wingtip" in capsys.readouterr().err
+    three = tmp_path / "three.csv"
+    rows = (d / "dltCoefs.csv").read_text().splitlines()
+    three.write_text("\n".join(",".join(r.split(",")[:3]) for r in rows) + "\n")
+    code = main(["track", "--points", str(d / "xypts.csv"), "--calibration", str(three),
+                 "--size", "1024", "1024", "--out", str(tmp_path / "x.nc"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "3" in err and "column" in err
+    code = main(["track", "--points", str(d / "xypts.csv"), "--calibration",
+                 str(d / "dltCoefs.csv"), "--out", str(tmp_path / "x.nc"), "--quiet"])
+    assert code == 2 and "image size is unknown" in capsys.readouterr().err
+
+
+def test_starling_recording_reproduces_the_lab_3d(realdata_dir):
+    """The importer reads the lab's DLTdv files; the baseline reproduces its xyzpts."""
+    d = realdata_dir / "leojw_starling_windtunnel" / "original"
+    run = d / "Bird3_25-06-2019"
+    rec = load_dltdv_recording(run / "r07_xypts.csv", run / "calib_02_dltCoefs.csv",
+                               profile=d / "camProfiles_profile.txt", fps=250)
+    uv = rec.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
+    xyz = triangulate_markers(rec.rig, uv, dlt_coefficients=rec.dlt_coefficients)
+    ref = read_dltdv_xyz(run / "r07_xyzpts.csv")
+    np.testing.assert_array_equal(np.isnan(xyz), np.isnan(ref.xyz))
+    assert np.nanmax(np.abs(xyz - ref.xyz)) < 1e-6
+    # the linear triangulation of the decomposed cameras agrees to a fraction of a millimetre
+    lin = triangulate_markers(rec.rig, uv)
+    assert np.nanmedian(np.abs(lin - ref.xyz)) < 2e-4

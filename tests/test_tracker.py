@@ -1,0 +1,223 @@
+"""The stepwise Tracker in marker mode against simulated truth (issue 5, fast versions).
+
+The full accuracy runs (bundled sample and other seeds, 240 frames) are in
+``benchmarks/marker_accuracy.py``; these use a 100-frame flight.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import netCDF4
+import numpy as np
+import pytest
+import xarray as xr
+
+from batbench import schema
+from batbench.errors import InputError
+from batbench.filtering import Gaussian
+from batbench.io import open_sequence, open_track
+from batbench.sim import SimulationConfig, simulate
+from batbench.tracker import (
+    StateLayout,
+    Tracker,
+    TrackerConfig,
+    TrackerStateError,
+    estimate_process_noise,
+)
+from batbench.tracker.baseline import triangulation_baseline
+from batbench.tracker.dynamics import QuaternionConstraint, chol_process_noise, transition_matrix
+
+WING_AND_LEG = slice(3, None)     # angle axis: body roll/pitch/yaw first, then the joints
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    out = tmp_path_factory.mktemp("flight") / "seq"
+    simulate(out, SimulationConfig(n_frames=100, seed=21), progress=False)
+    return open_sequence(out)
+
+
+@pytest.fixture(scope="module")
+def tracked(sequence):
+    tracker = Tracker(sequence)
+    tracker.initialize()
+    tracker.run(progress=False)
+    smoothed = tracker.smooth()
+    return tracker, smoothed
+
+
+def rms_error(ds, truth, skip=10):
+    err = ds.joint_angle.values[skip:, WING_AND_LEG] - truth.joint_angle.values[skip:,
+                                                                                 WING_AND_LEG]
+    return float(np.sqrt(np.nanmean(err**2))), err
+
+
+def test_marker_mode_tracks_every_frame_accurately(tracked, sequence):
+    tracker, smoothed = tracked
+    truth = sequence.truth
+    ds = tracker.ds
+    assert bool(ds.q.notnull().all())
+    rms_filter, err = rms_error(ds, truth)
+    rms_smooth, _ = rms_error(smoothed, truth)
+    assert rms_filter < 1.5, rms_filter
+    assert rms_smooth < rms_filter
+    # honest uncertainty: the truth inside +-2 sigma for most (frame, joint)
+    z = np.abs(err / ds.joint_angle_std.values[10:, WING_AND_LEG])
+    assert 0.85 < np.mean(z < 2) < 0.995
+    assert int(ds.diverged.sum()) == 0
+    nis_ratio = float((ds.nis / ds.n_measurements).mean())
+    assert 0.7 < nis_ratio < 1.3
+    # marker positions and the reported quaternion
+    xyz_err = np.linalg.norm(ds.marker_xyz.values - truth.marker_xyz.values, axis=-1)
+    assert np.median(xyz_err[10:]) < 1e-3
+    np.testing.assert_allclose(np.linalg.norm(ds.q.values[:, 3:7], axis=1), 1, atol=1e-9)
+
+
+def test_occluded_markers_are_not_measured(tracked, sequence):
+    tracker, _ = tracked
+    ds = tracker.ds
+    measured = ds.observed_uv.notnull().all("uv_axis").values[1:]
+    predicted_visible = ds.visible.values[1:].astype(bool)
+    assert not (measured & ~predicted_visible).any()
+    truth_hidden = ~sequence.truth.visible.values[1:].astype(bool)
+    assert truth_hidden.any() and not (measured & truth_hidden).any()
+
+
+def test_stepwise_calls_equal_run_and_order_is_checked(sequence, tracked):
+    tracker, _ = tracked
+    stepper = Tracker(sequence)
+    with pytest.raises(TrackerStateError, match="initialize"):
+        stepper.correct("cam0", "left_wrist", [10.0, 10.0])
+    stepper.initialize()
+    with pytest.raises(TrackerStateError, match="predict"):
+        stepper.update()
+    for _ in range(5):
+        stepper.predict()
+        stepper.measure()
+        stepper.update()
+    np.testing.assert_array_equal(stepper.ds.q.values[:6], tracker.ds.q.values[:6])
+    assert stepper.frame == 5
+    assert np.isnan(stepper.ds.q.values[6:]).all()
+
+
+def test_rewind_then_run_reproduces_the_track(sequence, tracked):
+    tracker, _ = tracked
+    again = Tracker(sequence)
+    again.initialize()
+    again.run(stop=40, progress=False)
+    again.rewind(20)
+    assert again.frame == 20 and np.isnan(again.ds.q.values[21:]).all()
+    with pytest.raises(TrackerStateError, match="not been tracked"):
+        again.rewind(30)
+    again.run(stop=40, progress=False)
+    np.testing.assert_allclose(again.ds.q.values[:40], tracker.ds.q.values[:40], rtol=0,
+                               atol=1e-12)
+
+
+def test_correction_is_used_recorded_saved_and_survives_rewind(sequence, tmp_path):
+    t = Tracker(sequence)
+    t.initialize()
+    t.run(stop=31, progress=False)
+    before = t.ds.q.values[30].copy()
+    truth_uv = sequence.truth.uv.sel(frame=30, camera="cam1", marker="left_d3_tip").values
+    t.correct("cam1", "left_d3_tip", truth_uv + [4.0, -3.0], sigma=0.3)
+    after = t.ds.q.values[30].copy()
+    assert not np.allclose(before, after)
+    m, c = t.model.marker_names.index("left_d3_tip"), 1
+    np.testing.assert_allclose(t.ds.observed_uv.values[30, c, m], truth_uv + [4.0, -3.0])
+    assert t.ds.observed_source.values[30, c, m] == schema.Source.USER
+    assert t.ds.correction_frame.values.tolist() == [30]
+    t.rewind(25)
+    assert t.ds.correction_marker.values.tolist() == ["left_d3_tip"]
+    t.run(stop=31, progress=False)
+    np.testing.assert_allclose(t.ds.q.values[30], after, atol=1e-12)
+    path = t.save(tmp_path / "track.nc")
+    back = open_track(path)
+    assert back.correction_camera.values.tolist() == ["cam1"]
+    np.testing.assert_allclose(back.correction_uv.values[0], truth_uv + [4.0, -3.0])
+
+
+def test_bad_corrections_are_rejected(sequence):
+    t = Tracker(sequence)
+    t.initialize()
+    with pytest.raises(InputError, match="not a point inside"):
+        t.correct("cam0", "left_wrist", [5000.0, 3.0])
+    with pytest.raises(InputError, match="unknown marker"):
+        t.correct("cam0", "left_pinky", [5.0, 3.0])
+
+
+def test_save_round_trip_and_plain_netcdf(tracked, tmp_path):
+    tracker, smoothed = tracked
+    path = tracker.save(tmp_path / "result.nc")
+    back = open_track(path)
+    xr.testing.assert_identical(back, tracker.ds)
+    assert back.attrs["Conventions"] == "CF-1.10" and back.attrs["smoothed"] == 0
+    assert TrackerConfig.from_toml(back.attrs["config"]) == tracker.config
+    tracker.save(tmp_path / "smoothed.nc", smoothed=True)
+    assert open_track(tmp_path / "smoothed.nc").attrs["smoothed"] == 1
+    with netCDF4.Dataset(path) as nc:                         # no batbench, no xarray
+        assert nc.variables["joint_angle"].units == "degree"
+        assert nc.variables["marker_xyz"].units == "m"
+        for name in ("q", "joint_angle_std", "observed_uv", "nis"):
+            assert nc.variables[name].long_name
+
+
+def test_mismatched_observations_are_errors(sequence):
+    obs = sequence.observations
+    renamed = obs.assign_coords(camera=["a", "b", "c", "d"])
+    with pytest.raises(InputError, match="do not match the calibration"):
+        Tracker(sequence, observations=renamed)
+    bad_marker = obs.assign_coords(marker=["wingtip"] + list(obs.marker.values[1:]))
+    with pytest.raises(InputError, match="wingtip"):
+        Tracker(sequence, observations=bad_marker)
+
+
+def test_triangulation_baseline_on_the_same_data(sequence):
+    obs = sequence.observations
+    from batbench.model import load
+
+    model = load("bat52")
+    uv = obs.uv.transpose("frame", "camera", "marker", "uv_axis").values[:30]
+    res = triangulation_baseline(model, sequence.rig, uv, progress=False)
+    seen2 = (np.isfinite(uv).all(-1).sum(1) >= 2)
+    np.testing.assert_array_equal(res.complete, seen2.all(-1))
+    err = np.degrees(model.joint_angles(res.q)) - sequence.truth.joint_angle.values[:30]
+    assert np.sqrt(np.nanmean(err[:, WING_AND_LEG] ** 2)) < 4.0
+
+
+def test_process_noise_estimate_recovers_a_known_density():
+    """Sample the exact discretisation of white-noise acceleration, then estimate its density."""
+    rng = np.random.default_rng(0)
+    dt, sigma = 1e-3, 50.0
+    layout = StateLayout(1, order=1, has_scale=False)
+    F = transition_matrix(layout, dt)
+    L = chol_process_noise(layout, dt, [sigma])
+    x = np.zeros((20000, 2))
+    w = rng.normal(size=(20000, 2))
+    for k in range(1, len(x)):
+        x[k] = F @ x[k - 1] + L @ w[k]
+    est = estimate_process_noise([x[:, :1]], 1 / dt, ["left_elbow_flexion"], groups=False)
+    assert est["left_elbow_flexion"] == pytest.approx(sigma, rel=0.05)
+
+
+def test_quaternion_constraint_projects_mean_and_covariance():
+    layout = StateLayout(8, order=1, has_scale=False)
+    rng = np.random.default_rng(1)
+    mean = rng.normal(size=16)
+    A = rng.normal(size=(16, 16))
+    g = Gaussian.from_covariance(mean, A @ A.T + np.eye(16))
+    out = QuaternionConstraint(layout, radial_std=1e-4)(g)
+    u = out.mean[3:7]
+    assert np.linalg.norm(u) == pytest.approx(1.0, abs=1e-12)
+    assert abs(out.mean[11:15] @ u) < 1e-12
+    P = out.covariance
+    assert u @ P[3:7, 3:7] @ u == pytest.approx(1e-8, rel=1e-6)
+    assert np.allclose(np.triu(out.chol_cov, 1), 0) and (np.diag(out.chol_cov) > 0).all()
+
+
+def test_config_round_trips_through_toml():
+    config = replace(TrackerConfig(), dynamics="constant_acceleration", occlusion="keep")
+    assert TrackerConfig.from_toml(config.to_toml()) == config
+    with pytest.raises(InputError, match="dynamics"):
+        TrackerConfig(dynamics="teleport")
