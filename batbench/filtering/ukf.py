@@ -1,12 +1,19 @@
 """Square-root unscented Kalman filter: predict, update and a frozen filter binding a model.
 
-The filter is the square-root UKF of van der Merwe & Wan (2001), the paper's §3.3 and §3.7, in
-array form: every covariance is carried as a lower Cholesky factor and every factor is computed
-by QR of weighted sigma-point deviations stacked on a noise factor. A negative covariance weight
-is applied as a rank-one downdate (:func:`~batbench.filtering.linalg.cholupdate`). The update
-factors the joint covariance of measurement and state by one orthogonal transformation, which
-yields the innovation factor, the gain's square root and the posterior factor together; no
-covariance, gain or inverse is ever formed.
+The filter is the square-root UKF of van der Merwe & Wan (2001), the paper's §3.3 and §3.7:
+every covariance is carried as a lower Cholesky factor and every factor is computed by QR of
+weighted sigma-point deviations stacked on a noise factor; no covariance, gain or inverse is
+ever formed. A negative covariance weight is applied as a rank-one downdate
+(:func:`~batbench.filtering.linalg.cholupdate`).
+
+The update has two exact forms, chosen automatically:
+
+- *information form* (the scaled unscented transform with ``covariance[0] >= 0``, e.g. the
+  default, and non-zero measurement noise): one QR of ``[I; R^-1/2 A]`` in the ``2n + 1``
+  sigma-point coordinates (:func:`_information_update`). Its cost grows as ``n_z (2n + 1)^2``
+  and it needs no ``n_z x n_z`` factor; the innovation factor is computed on demand.
+- *array form* (any other scheme or weights): one QR of the joint pre-array of measurement and
+  state, ``O((2n + 1)(n_z + n)^2)``, then the downdates of negative weights.
 
 Model functions are batched: ``transition(points)`` maps ``(n_sigma, n_x)`` (or
 ``(n_sigma, n_x + n_w)`` with augmented noise) to ``(n_sigma, n_x)`` and
@@ -488,6 +495,11 @@ def update(
     Returns
     -------
     UpdateResult
+
+    Notes
+    -----
+    Both forms (module docstring) equal the dense UKF update ``K = P_xz P_zz^-1``,
+    ``m + K nu``, ``P - K P_zz K^T`` (filterpy's) to rounding; the tests check both against it.
 
     Raises
     ------
