@@ -1,0 +1,373 @@
+"""Image mode: measurements from the frames themselves (paper §3.3.2, §3.3.3, §3.4, §3.5).
+
+:class:`ImageEvidence` plugs into :class:`~batbench.tracker.Tracker` (``evidence=`` or
+``mode="images"``) in place of the marker mode's observations. For frame ``i`` and every camera:
+
+1. **Optical-flow prediction** (§3.3.2) of each marker from frame ``i - 1`` to ``i``
+   (:class:`~batbench.features.OpticalFlowTracker`, pyramids reused between frames).
+   *Start points*: the previous frame's measurement where it is precise (``observed_sigma <=
+   start_sigma_max``: corner measurements and snapped corrections), else the projection of the
+   previous posterior mean. The initial clicks (1.5 px) are therefore not used as start points:
+   the model fitted to all clicks of all cameras projects closer to the dots than any one click.
+   Only markers visible at both frames are tracked: a marker hidden at ``i - 1`` has no image
+   of its own there, its flow would follow whatever hides it.
+2. **Fusion** (§3.3.3, eq. 9, :func:`~batbench.features.fuse_predictions`) with the Kalman
+   prediction ``predicted_uv[i]``, whose covariance is ``predicted_uv_cov[i]`` plus the
+   measurement noise ``kalman_sigma_px**2 I`` (the additive term ``v⁽²⁾`` of eq. 8, "estimated
+   from the covariance matrix of measurements in the previous time-step": by default
+   ``TrackerConfig.marker_sigma_px``).
+3. **Refinement** (§3.5, :func:`~batbench.features.refine_markers`): Harris features in windows
+   sized from the fused covariance, for markers predicted visible (§3.4; the visibility is the
+   tracker's, computed from the Kalman prediction's mesh). Each found feature is a measurement
+   with ``source = Source.CORNER`` and standard deviation ``CornerConfig.measurement_sigma``.
+
+**Flow-only measurements.** The paper measures only corners; the flow prediction only places
+and sizes the search. With ``flow_fallback=True`` a marker whose corner search failed (no
+feature, or ambiguous) but whose flow prediction passed its checks is measured at the flow
+prediction with ``source = Source.FLOW`` and the flow's own standard deviation (at least
+``FlowConfig.sigma_flow``, so never used as a start point with the default
+``start_sigma_max``). Off by default: on the simulated flights it did not lower the error (see
+``benchmarks/ablation.py``), and a flow measurement can drift with the texture it follows.
+
+User corrections are applied by the tracker after :meth:`ImageEvidence.measure` and keep
+``Source.USER``; :meth:`ImageEvidence.snap` moves a correction click onto the nearest Harris
+feature of the frame (:func:`~batbench.features.refine_click`).
+
+Shapes: ``C`` cameras, ``M`` model markers; points ``(C, M, 2)`` OpenCV px, NaN = missing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from batbench.errors import InputError
+from batbench.features import (
+    CornerConfig,
+    FlowConfig,
+    OpticalFlowTracker,
+    fuse_predictions,
+    refine_click,
+    refine_markers,
+)
+from batbench.schema import Source
+
+__all__ = ["ImageConfig", "ImageEvidence", "PREDICTION_MODES"]
+
+PREDICTION_MODES = ("fused", "kalman", "flow")
+
+
+@dataclass(frozen=True)
+class ImageConfig:
+    """Options of the image mode (frozen).
+
+    Attributes
+    ----------
+    prediction : {"fused", "kalman", "flow"}
+        The prediction that centres and sizes the corner search: eq. 9 on both (``"fused"``,
+        the paper's), the Kalman prediction alone (``"kalman"``: no optical flow) or the
+        optical flow alone (``"flow"``: markers without a flow prediction are not measured).
+        The last two exist for the ablation (``benchmarks/ablation.py``).
+    flow : FlowConfig
+    corners : CornerConfig
+        Default: ``subpixel="harris"``. Measured on the bundled sample (every visible marker
+        of every 4th frame, predictions 1 px off): median error 0.080 px, 95th percentile
+        0.38 px, against 0.126 / 0.46 px for the log-quadratic fit, whose worst markers (wing
+        tips, ankles: dots on a membrane corner) are biased by 0.3 px.
+    kalman_sigma_px : float or None
+        Standard deviation (px) added in quadrature to the Kalman prediction's covariance
+        before the fusion (eq. 8's additive term). ``None``: ``TrackerConfig.marker_sigma_px``.
+    start_sigma_max : float
+        A previous measurement with at most this standard deviation (px) is the flow's start
+        point; otherwise the previous posterior's projection is.
+    flow_fallback : bool
+        Measure a marker at its flow prediction (``Source.FLOW``) where the corner search
+        failed and the flow passed its checks.
+    snap_radius : float
+        Search radius of :meth:`ImageEvidence.snap`, px.
+    cached_frames : int
+        Frames kept in memory per camera (the previous and the current frame are needed;
+        more make ``rewind`` and re-runs cheaper).
+    prefetch : bool
+        Read the next frame's images in a background thread while the filter works (one
+        thread; every read of the sequence goes through it, so video decoders are never
+        used from two threads).
+    crop_flow : bool
+        Run Lucas–Kanade on the part of the two images around the markers (see
+        :meth:`ImageEvidence.flow_box`) instead of the whole images: OpenCV computes the
+        image derivatives of a whole level at every call, which dominated the cost of the
+        flow on 1024 x 1024 frames. The box keeps ``(window // 2 + 2) * 2**levels + 16`` px
+        around the start points, on the pyramid's grid, so every level's window lies inside.
+    """
+
+    prediction: str = "fused"
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    corners: CornerConfig = field(default_factory=lambda: CornerConfig(subpixel="harris"))
+    kalman_sigma_px: float | None = None
+    start_sigma_max: float = 1.0
+    flow_fallback: bool = False
+    snap_radius: float = 6.0
+    cached_frames: int = 4
+    prefetch: bool = True
+    crop_flow: bool = True
+
+    def __post_init__(self):
+        if self.prediction not in PREDICTION_MODES:
+            raise InputError(f"ImageConfig.prediction must be one of {PREDICTION_MODES}, got "
+                             f"{self.prediction!r}")
+        if self.kalman_sigma_px is not None and not self.kalman_sigma_px >= 0:
+            raise InputError("ImageConfig.kalman_sigma_px must be >= 0 px or None")
+        if not (self.start_sigma_max >= 0 and self.snap_radius > 0):
+            raise InputError("ImageConfig.start_sigma_max must be >= 0 and snap_radius > 0 px")
+        if self.cached_frames < 2:
+            raise InputError("ImageConfig.cached_frames must be >= 2 (previous and current)")
+
+
+class ImageEvidence:
+    """Measurements of a frame from its images: flow, fusion (eq. 9), Harris refinement.
+
+    Parameters
+    ----------
+    config : ImageConfig, optional
+    prediction : {"fused", "kalman", "flow"}, optional
+        Shortcut for ``ImageConfig(prediction=...)``.
+
+    Attributes
+    ----------
+    name : str
+        ``"images"`` (the track's ``mode`` attribute).
+    config : ImageConfig
+    last : dict
+        Diagnostics of the latest :meth:`measure`: ``flow`` (FlowPrediction per camera),
+        ``fused`` (FusedPrediction, ``(C, M, ...)``), ``corners`` (CornerMeasurement per
+        camera); ``flow`` holds None for a camera without markers to track. For inspection;
+        never read back by the tracker.
+
+    Notes
+    -----
+    The object holds caches only (frames, image pyramids), keyed by camera and frame number:
+    results do not depend on what was measured before, so ``rewind`` and corrections re-run a
+    frame exactly.
+
+    Examples
+    --------
+    >>> tracker = Tracker(open_sequence("data_samples/sample_flight"),
+    ...                   evidence=ImageEvidence())                       # doctest: +SKIP
+    >>> tracker.initialize(); tracker.run()                               # doctest: +SKIP
+    """
+
+    name = "images"
+
+    def __init__(self, config: ImageConfig | None = None, *, prediction: str | None = None):
+        config = ImageConfig() if config is None else config
+        if prediction is not None:
+            config = dataclasses.replace(config, prediction=prediction)
+        self.config = config
+        self._lk: OpticalFlowTracker | None = None
+        self._frames: OrderedDict = OrderedDict()     # (camera, frame) -> image or Future
+        self._reader: ThreadPoolExecutor | None = None
+        self.last: dict = {}
+
+    def close(self) -> None:
+        """Stop the reading thread and forget cached frames (both come back on demand)."""
+        if self._reader is not None:
+            self._reader.shutdown(wait=True, cancel_futures=True)
+            self._reader = None
+        self._frames.clear()
+
+    def to_toml(self) -> str:
+        """The configuration as TOML text (saved in the track's ``evidence_config``)."""
+        import tomli_w
+
+        data = dataclasses.asdict(self.config)
+        data = {k: v for k, v in data.items() if v is not None}
+        for part in ("flow", "corners"):
+            data[part] = {k: v for k, v in data[part].items() if v is not None}
+        return tomli_w.dumps(data)
+
+    # ------------------------------------------------------------------ frames
+    def _sequence(self, tracker):
+        seq = tracker.sequence
+        if seq is None or not hasattr(seq, "frames"):
+            raise InputError("image mode needs a sequence with frames: Tracker(open_sequence("
+                             "path), evidence=ImageEvidence()); use marker mode for "
+                             "observations without images")
+        return seq
+
+    def frame_image(self, tracker, camera: int, index: int) -> np.ndarray:
+        """The ``(H, W)`` uint8 image of camera ``camera`` at frame position ``index`` (cached)."""
+        key = (int(camera), int(tracker._obs[0][index]))
+        entry = self._frames.get(key)
+        if entry is None:
+            entry = self._request(tracker, key)
+        self._frames.move_to_end(key)
+        if not isinstance(entry, np.ndarray):
+            entry = entry.result()
+            self._frames[key] = entry
+        return entry
+
+    def _request(self, tracker, key):
+        seq = self._sequence(tracker)
+        if self.config.prefetch:
+            if self._reader is None:
+                self._reader = ThreadPoolExecutor(1, thread_name_prefix="batbench-frames")
+            entry = self._reader.submit(seq.frames, *key)
+        else:
+            entry = seq.frames(*key)
+        self._frames[key] = entry
+        while len(self._frames) > self.config.cached_frames * len(tracker.rig):
+            self._frames.popitem(last=False)
+        return entry
+
+    def _prefetch(self, tracker, index: int) -> None:
+        if not self.config.prefetch or index >= tracker.n_frames:
+            return
+        for c in range(len(tracker.rig)):
+            key = (c, int(tracker._obs[0][index]))
+            if key not in self._frames:
+                self._request(tracker, key)
+
+    def _flow_tracker(self, n_camera: int) -> OpticalFlowTracker:
+        if self._lk is None:
+            self._lk = OpticalFlowTracker(self.config.flow,
+                                            max_cached=max(8, 2 * n_camera + 2))
+        return self._lk
+
+    # ------------------------------------------------------------------ the evidence protocol
+    def start_points(self, tracker, index: int, wanted=None) -> np.ndarray:
+        """Flow start points ``(C, M, 2)`` px at frame position ``index`` (see the module doc).
+
+        ``wanted (C, M)`` bool limits them to those markers (the others are NaN); the
+        posterior's projection is computed only when a wanted marker needs it.
+        """
+        a = tracker._arrays
+        obs = a["observed_uv"][index]
+        precise = np.isfinite(obs).all(-1) & (a["observed_sigma"][index]
+                                              <= self.config.start_sigma_max)
+        wanted = np.ones(precise.shape, bool) if wanted is None else wanted
+        start = np.where((precise & wanted)[..., None], obs, np.nan)
+        if (wanted & ~precise).any():
+            mean = tracker._posteriors[index].mean
+            proj = tracker.rig.project(tracker.model.marker_positions(
+                mean[:tracker.model.n_q], scale=tracker.layout.scale_of(mean)))
+            start = np.where((wanted & ~precise)[..., None], proj, start)
+        return start
+
+    def flow_box(self, points, shape) -> tuple[int, int, int, int]:
+        """The image box ``(u0, v0, u1, v1)`` (px, end exclusive) the flow runs in.
+
+        Parameters
+        ----------
+        points : (N, 2) ndarray
+            Start points, px (NaN ignored; at least one finite).
+        shape : (int, int)
+            Image ``(H, W)``.
+        """
+        flow = self.config.flow
+        step = 2**flow.levels
+        margin = (flow.window // 2 + 2) * step + 16
+        finite = points[np.isfinite(points).all(-1)]
+        lo = np.floor((finite.min(0) - margin) / step) * step
+        hi = np.ceil(finite.max(0) + margin + 1)
+        u0, v0 = (int(max(0, x)) for x in lo)
+        u1, v1 = int(min(shape[1], hi[0])), int(min(shape[0], hi[1]))
+        return u0, v0, u1, v1
+
+    def _flow(self, tracker, c, image0, image1, start, f0, f1):
+        lk = self._flow_tracker(len(tracker.rig))
+        if not self.config.crop_flow:
+            return lk.predict(image0, image1, start, camera=c, frame=f0, next_frame=f1)
+        u0, v0, u1, v1 = box = self.flow_box(start, image0.shape)
+        off = np.array([u0, v0], float)
+        pred = lk.predict(image0[v0:v1, u0:u1], image1[v0:v1, u0:u1], start - off,
+                          camera=(c, box), frame=f0, next_frame=f1)
+        return pred._replace(uv=pred.uv + off)
+
+    def measure(self, tracker, index: int):
+        """Measurements of frame position ``index`` (the tracker's next frame).
+
+        Parameters
+        ----------
+        tracker : Tracker
+            Predicted to ``index``: ``predicted_uv``, ``predicted_uv_cov`` and ``visible`` of
+            ``index`` are filled, and ``index - 1`` has a posterior.
+        index : int
+
+        Returns
+        -------
+        uv : (C, M, 2) ndarray
+            OpenCV px, NaN = not measured.
+        sigma : (C, M) ndarray
+            Standard deviations, px (NaN where not measured).
+        source : (C, M) int8 ndarray
+            ``Source.CORNER`` / ``Source.FLOW`` / ``Source.NONE``.
+        """
+        cfg = self.config
+        a = tracker._arrays
+        prev = index - 1
+        C, M = len(tracker.rig), tracker.model.n_marker
+        visible = a["visible"][index].astype(bool)
+        kal_uv = a["predicted_uv"][index]
+        r = tracker.config.marker_sigma_px if cfg.kalman_sigma_px is None else cfg.kalman_sigma_px
+        kal_cov = a["predicted_uv_cov"][index] + r**2 * np.eye(2)
+        images = [self.frame_image(tracker, c, index) for c in range(C)]
+
+        flow_uv = np.full((C, M, 2), np.nan)
+        flow_cov = np.full((C, M, 2, 2), np.nan)
+        flows = [None] * C
+        self._prefetch(tracker, index + 1)
+        if cfg.prediction != "kalman":
+            both = visible & a["visible"][prev].astype(bool)
+            start = self.start_points(tracker, prev, both)
+            f0, f1 = int(tracker._obs[0][prev]), int(tracker._obs[0][index])
+            for c in range(C):
+                if not both[c].any():
+                    continue
+                pred = self._flow(tracker, c, self.frame_image(tracker, c, prev), images[c],
+                                  start[c], f0, f1)
+                flow_uv[c], flow_cov[c] = pred.uv, pred.cov
+                flows[c] = pred
+        if cfg.prediction == "flow":
+            fused = fuse_predictions(np.full_like(kal_uv, np.nan), kal_cov, flow_uv, flow_cov)
+        else:
+            fused = fuse_predictions(kal_uv, kal_cov, flow_uv, flow_cov)
+
+        uv = np.full((C, M, 2), np.nan)
+        sigma = np.full((C, M), np.nan)
+        source = np.zeros((C, M), np.int8)
+        corners = []
+        for c in range(C):
+            want = visible[c] & np.isfinite(fused.uv[c]).all(-1)
+            cov = np.where(want[:, None, None], fused.cov[c], np.eye(2))
+            m = refine_markers(images[c], fused.uv[c], cov, config=cfg.corners, requested=want)
+            corners.append(m)
+            uv[c][m.found] = m.uv[m.found]
+            sigma[c][m.found] = cfg.corners.measurement_sigma
+            source[c][m.found] = Source.CORNER
+            if cfg.flow_fallback:
+                use = want & ~m.found & np.isfinite(flow_uv[c]).all(-1)
+                uv[c][use] = flow_uv[c][use]
+                sigma[c][use] = np.sqrt(flow_cov[c][use, 0, 0])
+                source[c][use] = Source.FLOW
+        self.last = {"flow": flows, "fused": fused, "corners": corners}
+        return uv, sigma, source
+
+    def snap(self, tracker, camera: int, uv, index: int):
+        """Move a click onto the nearest Harris feature within ``snap_radius`` px.
+
+        Returns
+        -------
+        uv : (2,) ndarray
+            The feature, or the click itself when none is near.
+        snapped : bool
+        """
+        image = self.frame_image(tracker, camera, index)
+        m = refine_click(image, np.asarray(uv, float), self.config.snap_radius,
+                         config=self.config.corners)
+        if bool(m.found):
+            return np.asarray(m.uv, float), True
+        return np.asarray(uv, float), False
