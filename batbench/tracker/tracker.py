@@ -104,6 +104,16 @@ class MarkerEvidence:
         return uv, False
 
 
+def _evidence_for_mode(mode):
+    if mode in (None, "markers"):
+        return MarkerEvidence()
+    if mode == "images":
+        from batbench.tracker.images import ImageEvidence
+
+        return ImageEvidence()
+    raise InputError(f"Tracker mode must be 'markers' or 'images', got {mode!r}")
+
+
 class Tracker:
     """Track an articulated animal through a multi-camera sequence.
 
@@ -122,6 +132,9 @@ class Tracker:
     fps : float, optional
     evidence : MarkerEvidence or ImageEvidence, optional
         Where measurements come from; default :class:`MarkerEvidence` (``mode="markers"``).
+    mode : {"markers", "images"}, optional
+        Shortcut for ``evidence``: ``"images"`` is ``ImageEvidence()`` (optical flow and
+        corners on the sequence's frames), ``"markers"`` the default.
 
     Examples
     --------
@@ -132,7 +145,7 @@ class Tracker:
     """
 
     def __init__(self, sequence=None, model="bat52", config: TrackerConfig | None = None, *,
-                 rig=None, observations=None, fps=None, title=None, evidence=None):
+                 rig=None, observations=None, fps=None, title=None, evidence=None, mode=None):
         self.model = load_model(model) if isinstance(model, str) else model
         self.config = config or TrackerConfig()
         self.sequence = sequence
@@ -158,7 +171,7 @@ class Tracker:
         self._constraint = QuaternionConstraint(self.layout)
         self._obs = self._align_observations(observations, sequence)
         self._title = title or "batbench track"
-        self.evidence = evidence if evidence is not None else MarkerEvidence()
+        self.evidence = evidence if evidence is not None else _evidence_for_mode(mode)
         self._allocate()
         self._corrections: list[_Correction] = []
         self._posteriors: dict[int, Gaussian] = {}
@@ -255,6 +268,7 @@ class Tracker:
         attrs = schema.global_attrs(title=self._title, model=self.model.name, fps=self.fps,
                                     config=self.config.to_toml(), smoothed=0,
                                     mode=getattr(self.evidence, "name", "markers"),
+                                    evidence_config=getattr(self.evidence, "to_toml", str)(),
                                     state_layout=f"order={self.layout.order} "
                                                  f"scale={int(self.layout.has_scale)}")
         self._ds = schema.annotate(xr.Dataset(ds_vars, coords=coords, attrs=attrs))
