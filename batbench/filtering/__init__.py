@@ -8,6 +8,7 @@ binding a model, the RTS :func:`smooth`-er, and NEES/NIS diagnostics.
 
 from batbench.filtering.diagnostics import ChiSquareInterval, chi_square_interval, nees, nis
 from batbench.filtering.gaussian import Gaussian
+from batbench.filtering.iterated import IteratedUpdateResult, iterated_update
 from batbench.filtering.linalg import cholupdate, condition_estimate, lower_factor_from_rows
 from batbench.filtering.sigma_points import (
     ScaledUnscentedTransform,
@@ -31,6 +32,7 @@ __all__ = [
     "ChiSquareInterval",
     "FilterResult",
     "Gaussian",
+    "IteratedUpdateResult",
     "PredictionRecord",
     "ScaledUnscentedTransform",
     "SigmaPointScheme",
@@ -41,6 +43,7 @@ __all__ = [
     "UpdateResult",
     "chi_square_interval",
     "cholupdate",
+    "iterated_update",
     "condition_estimate",
     "lower_factor_from_rows",
     "nees",

@@ -120,6 +120,16 @@ class TrackerConfig:
         BLAS threads while tracking (scoped with threadpoolctl, restored afterwards). The
         filter's matrices are about 100 x 100, too small for threads to pay: on a shared
         2-core machine one thread was 4.6 times faster. 0 leaves the setting alone.
+    enforce_limits : bool
+        Clip the posterior mean to the model's joint limits (counted per frame in
+        ``n_limited``); without it a weakly observed joint can slide into a mirror solution.
+    iterate_above_deg : float
+        When some joint's predicted standard deviation exceeds this (degrees) the update
+        iterates its linearisation about the posterior (``batbench.filtering.iterated_update``)
+        instead of one unscented step: right after initialisation, or after markers were lost
+        for a while. 0 disables it.
+    max_iterations : int
+        Most linearisations of such an update.
     min_markers_init : int
         ``initialize()`` without a frame takes the first frame with at least this many markers
         seen in two or more cameras.
@@ -142,6 +152,9 @@ class TrackerConfig:
     sigma_beta: float = 2.0
     sigma_kappa: float = 0.0
     blas_threads: int = 1
+    enforce_limits: bool = True
+    iterate_above_deg: float = 5.0
+    max_iterations: int = 8
     min_markers_init: int = 20
     allow_unobserved: bool = False
 

@@ -131,10 +131,24 @@ class QuaternionConstraint:
     radial standard deviation ``radial_std`` is kept so the factor stays positive definite (the
     filter's factors must be, and FK ignores the quaternion's norm anyway). The new factor comes
     from a QR decomposition of the mapped factor, never from forming the covariance.
+
+    With ``lower``/``upper`` (``(n_q,)``, radians for joints) the mean's pose is also clipped
+    to the joint limits. This keeps a weakly observed joint from sliding into a mirror
+    solution the limits exclude (e.g. hip rotation plus 180 degrees with a negative knee
+    flexion, which puts the ankle in the same place); the tracker counts such frames.
     """
 
     layout: StateLayout
     radial_std: float = 1e-4
+    lower: np.ndarray | None = None
+    upper: np.ndarray | None = None
+
+    def clip_count(self, g: Gaussian) -> int:
+        """How many pose entries of ``g``'s mean lie outside the joint limits."""
+        if self.lower is None:
+            return 0
+        q = g.mean[self.layout.q]
+        return int(np.sum((q < self.lower) | (q > self.upper)))
 
     def __call__(self, g: Gaussian) -> Gaussian:
         qs = self.layout.quaternion
@@ -146,6 +160,10 @@ class QuaternionConstraint:
         mean[qs] = u
         vs = slice(qs.start + n, qs.stop + n)
         mean[vs] -= u * (u @ mean[vs])
+        if self.lower is not None:
+            # joint limits: estimate projection of the mean onto the box (Simon & Chia 2002,
+            # with the identity weight); the covariance is left as it is
+            mean[self.layout.q] = np.clip(mean[self.layout.q], self.lower, self.upper)
         P_perp = np.eye(4) - np.outer(u, u)
         S = np.array(g.chol_cov, dtype=float)
         S[qs] = P_perp @ S[qs] / norm

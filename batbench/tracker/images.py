@@ -6,8 +6,9 @@
 1. **Optical-flow prediction** (§3.3.2) of each marker from frame ``i - 1`` to ``i``
    (:class:`~batbench.features.OpticalFlowTracker`, pyramids reused between frames).
    *Start points*: the previous frame's measurement where it is precise (``observed_sigma <=
-   start_sigma_max``: corner measurements and snapped corrections), else the projection of the
-   previous posterior mean. The initial clicks (1.5 px) are therefore not used as start points:
+   start_sigma_max``: corner measurements and corrections) and not itself a flow measurement
+   (flow chained on flow drifts with the texture), else the projection of the previous
+   posterior mean. The initial clicks (1.5 px) are therefore not used as start points:
    the model fitted to all clicks of all cameras projects closer to the dots than any one click.
    Only markers visible at both frames are tracked: a marker hidden at ``i - 1`` has no image
    of its own there, its flow would follow whatever hides it.
@@ -25,8 +26,7 @@
 and sizes the search. With ``flow_fallback=True`` a marker whose corner search failed (no
 feature, or ambiguous) but whose flow prediction passed its checks is measured at the flow
 prediction with ``source = Source.FLOW`` and the flow's own standard deviation (at least
-``FlowConfig.sigma_flow``, so never used as a start point with the default
-``start_sigma_max``). Off by default: on the simulated flights it did not lower the error (see
+``FlowConfig.sigma_flow``; never a start point of the next frame's flow). Off by default: on the simulated flights it did not lower the error (see
 ``benchmarks/ablation.py``), and a flow measurement can drift with the texture it follows.
 
 User corrections are applied by the tracker after :meth:`ImageEvidence.measure` and keep
@@ -246,8 +246,9 @@ class ImageEvidence:
         """
         a = tracker._arrays
         obs = a["observed_uv"][index]
-        precise = np.isfinite(obs).all(-1) & (a["observed_sigma"][index]
-                                              <= self.config.start_sigma_max)
+        precise = (np.isfinite(obs).all(-1)
+                   & (a["observed_sigma"][index] <= self.config.start_sigma_max)
+                   & (a["observed_source"][index] != Source.FLOW))
         wanted = np.ones(precise.shape, bool) if wanted is None else wanted
         start = np.where((precise & wanted)[..., None], obs, np.nan)
         if (wanted & ~precise).any():

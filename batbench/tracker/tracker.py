@@ -24,6 +24,7 @@ from batbench.filtering import (
     Gaussian,
     PredictionRecord,
     ScaledUnscentedTransform,
+    iterated_update,
     predict_with_record,
     update,
 )
@@ -168,7 +169,11 @@ class Tracker:
         sig = [self.config.process_noise.for_dof(n) for n in self.model.dof_names]
         self._chol_q = chol_process_noise(self.layout, self.dt, sig,
                                           self.config.process_noise.scale)
-        self._constraint = QuaternionConstraint(self.layout)
+        limits = self.model.limits
+        self._constraint = QuaternionConstraint(
+            self.layout, lower=np.where(np.isfinite(limits[:, 0]), limits[:, 0], -np.inf),
+            upper=np.where(np.isfinite(limits[:, 1]), limits[:, 1], np.inf)) \
+            if self.config.enforce_limits else QuaternionConstraint(self.layout)
         self._obs = self._align_observations(observations, sequence)
         self._title = title or "batbench track"
         self.evidence = evidence if evidence is not None else _evidence_for_mode(mode)
@@ -254,6 +259,7 @@ class Tracker:
             "reprojection_error": full((F, C, M)),
             "nis": full(F), "n_measurements": full(F, 0, np.int32), "log_likelihood": full(F),
             "diverged": full(F, 0, np.int8), "n_rejected": full(F, 0, np.int32),
+            "n_limited": full(F, 0, np.int32), "update_iterations": full(F, 0, np.int32),
         }
         self._arrays = data
         ds_vars = {k: (v[k][0] if k in v else (schema.FRAME,), a) for k, a in data.items()}
@@ -274,6 +280,11 @@ class Tracker:
         self._ds = schema.annotate(xr.Dataset(ds_vars, coords=coords, attrs=attrs))
         self._ds["n_rejected"].attrs.update(long_name="measurements rejected by the outlier gate",
                                             units="1")
+        self._ds["update_iterations"].attrs.update(
+            long_name="linearisations of an iterated update (0: one unscented update)",
+            units="1")
+        self._ds["n_limited"].attrs.update(long_name="pose entries clipped to the joint limits",
+                                           units="1")
         for k, a in data.items():   # the Dataset must view the arrays we fill
             assert np.shares_memory(self._ds[k].values, a), k
 
@@ -522,9 +533,21 @@ class Tracker:
         prior = self._priors[i]
         z = uv.reshape(-1)
         noise = np.repeat(np.nan_to_num(sigma, nan=1.0).reshape(-1), 2)
-        result = update(prior, z, self._h, noise, scheme=self.scheme, mask=np.isfinite(z),
-                        constraint=self._constraint)
-        post = result.posterior
+        joint_std = np.sqrt(np.sum(prior.chol_cov[7:self.model.n_q] ** 2, axis=1))
+        wide = self.config.iterate_above_deg > 0 and \
+            np.degrees(joint_std.max()) > self.config.iterate_above_deg
+        if wide:
+            # a wide prior: one unscented step would linearise over its whole spread
+            result = iterated_update(prior, z, self._h, noise, scheme=self.scheme,
+                                     mask=np.isfinite(z), constraint=self._constraint,
+                                     max_iterations=self.config.max_iterations)
+            self._arrays["update_iterations"][i] = result.iterations
+        else:
+            result = update(prior, z, self._h, noise, scheme=self.scheme, mask=np.isfinite(z),
+                            constraint=None)
+            self._arrays["update_iterations"][i] = 0
+        self._arrays["n_limited"][i] = self._constraint.clip_count(result.posterior)
+        post = self._constraint(result.posterior)
         self._posteriors[i] = post
         self._index = i
         a = self._arrays

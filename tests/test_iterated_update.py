@@ -1,0 +1,60 @@
+"""Iterated posterior linearisation: exact on linear models, better than one UKF step when the
+prior is wide and the measurement nonlinear."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from batbench.errors import InputError
+from batbench.filtering import Gaussian, ScaledUnscentedTransform, iterated_update, update
+
+
+def test_linear_measurement_equals_the_kalman_update():
+    rng = np.random.default_rng(0)
+    n, m = 5, 7
+    A = rng.normal(size=(n, n))
+    prior = Gaussian.from_covariance(rng.normal(size=n), A @ A.T + np.eye(n))
+    H = rng.normal(size=(m, n))
+    std = rng.uniform(0.5, 2.0, m)
+    z = rng.normal(size=m)
+    z[2] = np.nan
+    res = iterated_update(prior, z, lambda x: x @ H.T, std)
+    used = np.isfinite(z)
+    P, Hu, R = prior.covariance, H[used], np.diag(std[used] ** 2)
+    S = Hu @ P @ Hu.T + R
+    K = np.linalg.solve(S, Hu @ P).T
+    innov = z[used] - Hu @ prior.mean
+    np.testing.assert_allclose(res.posterior.mean, prior.mean + K @ innov, rtol=1e-10)
+    np.testing.assert_allclose(res.posterior.covariance, P - K @ S @ K.T, rtol=1e-9, atol=1e-12)
+    assert res.nis == pytest.approx(innov @ np.linalg.solve(S, innov), rel=1e-10)
+    ll = -0.5 * (res.nis + np.linalg.slogdet(2 * np.pi * S)[1])
+    assert res.log_likelihood == pytest.approx(ll, rel=1e-10)
+    assert res.n_observed == used.sum() and res.iterations <= 2
+    ukf = update(prior, z, lambda x: x @ H.T, std)
+    np.testing.assert_allclose(res.posterior.mean, ukf.posterior.mean, rtol=1e-9)
+
+
+def test_wide_prior_nonlinear_measurement_converges_to_the_map():
+    """Range-and-angle measurement of a point known only roughly: iterate to the mode."""
+    truth = np.array([3.0, 4.0])
+    prior = Gaussian(np.array([1.0, 1.0]), np.diag([3.0, 3.0]))
+
+    def h(x):
+        return np.stack([np.hypot(x[:, 0], x[:, 1]), np.arctan2(x[:, 1], x[:, 0])], axis=1)
+
+    std = np.array([0.01, 0.002])
+    z = h(truth[None])[0]
+    scheme = ScaledUnscentedTransform(alpha=0.5)
+    it = iterated_update(prior, z, h, std, scheme=scheme, max_iterations=20, tolerance=1e-9)
+    once = update(prior, z, h, std, scheme=scheme)
+    err_it = np.linalg.norm(it.posterior.mean - truth)
+    err_once = np.linalg.norm(once.posterior.mean - truth)
+    assert err_it < 0.02 < err_once
+    assert it.iterations > 1
+
+
+def test_bad_shapes():
+    prior = Gaussian(np.zeros(2), np.eye(2))
+    with pytest.raises(InputError, match="same shape"):
+        iterated_update(prior, np.zeros(3), lambda x: x, np.ones(2))
