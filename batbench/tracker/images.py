@@ -26,8 +26,9 @@
 and sizes the search. With ``flow_fallback=True`` a marker whose corner search failed (no
 feature, or ambiguous) but whose flow prediction passed its checks is measured at the flow
 prediction with ``source = Source.FLOW`` and the flow's own standard deviation (at least
-``FlowConfig.sigma_flow``; never a start point of the next frame's flow). Off by default: on the simulated flights it did not lower the error (see
-``benchmarks/ablation.py``), and a flow measurement can drift with the texture it follows.
+``FlowConfig.sigma_flow``); it is never a start point of the next frame's flow (flow chained
+on flow drifts with the texture it follows). Off by default, as in the paper; its effect is
+measured by ``benchmarks/ablation.py``.
 
 User corrections are applied by the tracker after :meth:`ImageEvidence.measure` and keep
 ``Source.USER``; :meth:`ImageEvidence.snap` moves a correction click onto the nearest Harris

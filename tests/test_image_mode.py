@@ -1,0 +1,210 @@
+"""The tracker in image mode (optical flow + eq. 9 fusion + Harris corners) on rendered frames.
+
+A 40-frame flight rendered at 512 x 512 px: accuracy against the simulated truth, provenance of
+every measurement, the three prediction modes, corrections (snap, record, save, rewind) and the
+errors. The 240-frame accuracy runs are ``benchmarks/ablation.py`` and ``batbench demo``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+
+import numpy as np
+import pytest
+
+from batbench import schema
+from batbench.errors import InputError
+from batbench.features import CornerConfig, FusionSource
+from batbench.io import open_sequence, open_track
+from batbench.schema import Source
+from batbench.sim import SimulationConfig, simulate
+from batbench.tracker import Tracker
+from batbench.tracker.images import ImageConfig, ImageEvidence
+
+WING_AND_LEG = slice(3, None)     # angle axis: body roll/pitch/yaw first, then the joints
+N_FRAMES = 40
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    out = tmp_path_factory.mktemp("images") / "seq"
+    simulate(out, SimulationConfig(n_frames=N_FRAMES, seed=21, size=(512, 512)), progress=False)
+    return open_sequence(out)
+
+
+@pytest.fixture(scope="module")
+def tracked(sequence):
+    tracker = Tracker(sequence, mode="images")
+    tracker.initialize()
+    tracker.run(progress=False)
+    return tracker, tracker.smooth()
+
+
+def rms_error(ds, truth, skip=1):
+    err = (ds.joint_angle.values[skip:, WING_AND_LEG]
+           - truth.joint_angle.values[skip:, WING_AND_LEG])
+    return float(np.sqrt(np.nanmean(err**2))), err
+
+
+def test_image_mode_tracks_the_rendered_flight(tracked, sequence):
+    tracker, smoothed = tracked
+    truth = sequence.truth
+    ds = tracker.ds
+    assert ds.attrs["mode"] == "images"
+    assert tomllib.loads(ds.attrs["evidence_config"])["prediction"] == "fused"
+    assert bool(ds.q.notnull().all()) and int(ds.diverged.sum()) == 0
+    rms_filter, err = rms_error(ds, truth)
+    rms_smooth, _ = rms_error(smoothed, truth)
+    # measured: 0.38 and 0.27 degrees
+    assert rms_filter < 0.8, rms_filter
+    assert rms_smooth < rms_filter
+    assert np.nanmax(np.sqrt(np.nanmean(err**2, axis=0))) < 2.0
+    z = np.abs(err / ds.joint_angle_std.values[1:, WING_AND_LEG])
+    assert np.mean(z < 2) > 0.9
+
+
+def test_corner_measurements_are_subpixel_and_cover_the_visible_markers(tracked, sequence):
+    tracker, _ = tracked
+    ds, truth = tracker.ds, sequence.truth
+    corner = ds.observed_source.values[1:] == Source.CORNER
+    error = np.linalg.norm(ds.observed_uv.values[1:] - truth.uv.values[1:], axis=-1)
+    # measured: median 0.08 px, 95 % 0.32 px, none beyond 1.5 px
+    assert np.median(error[corner]) < 0.3
+    assert np.percentile(error[corner], 95) < 0.6 and error[corner].max() < 3
+    # nearly every marker visible in the truth is measured; none hidden in the truth is
+    truth_visible = truth.visible.values[1:].astype(bool)
+    assert corner[truth_visible].mean() > 0.9
+    assert not (corner & ~truth_visible).any()
+    assert not (corner & ~ds.visible.values[1:].astype(bool)).any()
+
+
+def test_provenance_of_every_measurement(tracked):
+    tracker, _ = tracked
+    ds = tracker.ds
+    source = ds.observed_source.values
+    measured = ds.observed_uv.notnull().all(schema.UV_AXIS).values
+    # the initial clicks are the user's; then corners only (no flow fallback by default)
+    assert set(np.unique(source[0][measured[0]])) == {Source.USER}
+    assert set(np.unique(source[1:][measured[1:]])) == {Source.CORNER}
+    assert (source[~measured] == Source.NONE).all()
+    sigma = ds.observed_sigma.values[1:][measured[1:]]
+    np.testing.assert_allclose(sigma, tracker.evidence.config.corners.measurement_sigma)
+
+
+def test_flow_fallback_measurements_are_flagged_flow(sequence):
+    # corners switched off (no dot is 255 gray levels above its window): only flow measures
+    no_corners = CornerConfig(subpixel="harris", min_contrast=255)
+    with_flow = Tracker(sequence, evidence=ImageEvidence(ImageConfig(corners=no_corners,
+                                                                     flow_fallback=True)))
+    with_flow.initialize()
+    with_flow.run(stop=4, progress=False)
+    ds = with_flow.ds
+    measured = ds.observed_uv.notnull().all(schema.UV_AXIS).values[1:4]
+    assert measured.sum() > 100
+    assert set(np.unique(ds.observed_source.values[1:4][measured])) == {Source.FLOW}
+    assert (ds.observed_sigma.values[1:4][measured] >= 1.0).all()   # FlowConfig.sigma_flow
+    without = Tracker(sequence, evidence=ImageEvidence(ImageConfig(corners=no_corners)))
+    without.initialize()
+    without.run(stop=3, progress=False)
+    assert without.ds.observed_uv[1:3].isnull().all()
+
+
+@pytest.mark.parametrize("prediction", ["kalman", "flow"])
+def test_ablation_modes_use_their_prediction_only(sequence, tracked, prediction):
+    evidence = ImageEvidence(prediction=prediction)
+    tracker = Tracker(sequence, evidence=evidence)
+    tracker.initialize()
+    tracker.run(stop=6, progress=False)
+    fused = evidence.last["fused"]
+    if prediction == "kalman":
+        assert all(f is None for f in evidence.last["flow"])
+        assert set(np.unique(fused.source)) <= {FusionSource.KALMAN}
+    else:
+        assert set(np.unique(fused.source)) <= {FusionSource.FLOW, FusionSource.NONE}
+    # still tracking (on the whole flight the three modes give 0.4-0.6 degrees RMS)
+    first = {"frame": slice(0, 6)}
+    rms, _ = rms_error(tracker.ds.isel(first), sequence.truth.isel(first))
+    assert rms < 1.5, rms
+    # the first frames' Kalman predictions are wide: their gates overlap and the corner search
+    # gives up on more markers (ambiguous) than with the fused prediction
+    visible = sequence.truth.visible.values[1:6].astype(bool)
+    measured = (tracker.ds.observed_source.values[1:6] == Source.CORNER)[visible].mean()
+    fused_measured = (tracked[0].ds.observed_source.values[1:6] == Source.CORNER)[visible].mean()
+    assert measured > 0.5
+    if prediction == "kalman":
+        assert fused_measured > measured + 0.1
+
+
+def test_rewind_then_run_reproduces_the_image_track(sequence, tracked):
+    tracker, _ = tracked
+    again = Tracker(sequence, mode="images")
+    again.initialize()
+    again.run(stop=16, progress=False)
+    again.rewind(8)
+    again.run(stop=16, progress=False)
+    np.testing.assert_allclose(again.ds.q.values[:16], tracker.ds.q.values[:16], rtol=0,
+                               atol=1e-12)
+
+
+def test_correction_snaps_is_recorded_saved_and_survives_rewind(sequence, tmp_path):
+    t = Tracker(sequence, mode="images")
+    t.initialize()
+    t.run(stop=21, progress=False)
+    m, c = t.model.marker_names.index("left_d3_tip"), 1
+    before = t.ds.q.values[20].copy()
+    before_others = t.ds.observed_uv.values[20].copy()
+    truth_uv = sequence.truth.uv.sel(frame=20, camera="cam1", marker="left_d3_tip").values
+    assert sequence.truth.visible.sel(frame=20, camera="cam1", marker="left_d3_tip")
+
+    # a click 2.5 px off the dot snaps onto it (refinement re-run on the frame's image)
+    t.correct("cam1", "left_d3_tip", truth_uv + [2.0, -1.5])
+    snapped = t.ds.correction_uv.values[0]
+    assert t.ds.correction_snapped.values.tolist() == [1]
+    assert np.linalg.norm(snapped - truth_uv) < 0.5
+    # a deliberate offset, not snapped, moves the estimate
+    t.correct("cam1", "left_d3_tip", truth_uv + [4.0, -3.0], sigma=0.3, snap=False)
+    after = t.ds.q.values[20].copy()
+    assert not np.allclose(before, after)
+    ds = t.ds
+    np.testing.assert_allclose(ds.observed_uv.values[20, c, m], truth_uv + [4.0, -3.0])
+    assert ds.observed_source.values[20, c, m] == Source.USER
+    others = np.ones(before_others.shape[:2], bool)
+    others[c, m] = False
+    np.testing.assert_array_equal(ds.observed_uv.values[20][others], before_others[others])
+    assert ds.correction_frame.values.tolist() == [20, 20]
+    assert ds.correction_snapped.values.tolist() == [1, 0]
+
+    path = t.save(tmp_path / "track.nc")
+    back = open_track(path)
+    assert back.correction_marker.values.tolist() == ["left_d3_tip"] * 2
+    np.testing.assert_allclose(back.correction_uv.values[1], truth_uv + [4.0, -3.0])
+    assert back.attrs["mode"] == "images"
+
+    t.rewind(12)
+    assert t.ds.correction_frame.values.tolist() == [20, 20]
+    t.run(stop=21, progress=False)
+    np.testing.assert_allclose(t.ds.q.values[20], after, atol=1e-12)
+    assert t.ds.observed_source.values[20, c, m] == Source.USER
+
+
+def test_snap_without_a_feature_keeps_the_click(sequence):
+    t = Tracker(sequence, mode="images")
+    t.initialize()
+    t.run(stop=3, progress=False)
+    t.correct("cam0", "left_wrist", [5.0, 5.0])          # an empty image corner
+    assert t.ds.correction_snapped.values.tolist() == [0]
+    np.testing.assert_allclose(t.ds.correction_uv.values[0], [5.0, 5.0])
+
+
+def test_errors(sequence):
+    with pytest.raises(InputError, match="prediction"):
+        ImageConfig(prediction="optical")
+    with pytest.raises(InputError, match="cached_frames"):
+        ImageConfig(cached_frames=1)
+    with pytest.raises(InputError, match="mode"):
+        Tracker(sequence, mode="pixels")
+    no_frames = Tracker(rig=sequence.rig, observations=sequence.observations, fps=sequence.fps,
+                        evidence=ImageEvidence())
+    no_frames.initialize()
+    with pytest.raises(InputError, match="needs a sequence with frames"):
+        no_frames.step()
