@@ -230,8 +230,34 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------ demo
+def _demo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="demo_output", metavar="DIR",
+                   help="output folder (default demo_output)")
+    p.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="track only the first N frames (a quick look; default all 240)")
+    p.add_argument("--sample", default=None, metavar="DIR",
+                   help="another simulated sequence folder instead of the bundled sample")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from batbench.demo import run_demo
+
+    run_demo(args.out, sample=args.sample, frames=args.frames, progress=not args.quiet)
+    return 0
+
+
 # ------------------------------------------------------------------------------ the table
 COMMANDS: tuple[Command, ...] = (
+    Command("demo", "track the bundled sample from pixels, write result.nc + plots, print "
+            "accuracy", _demo_arguments, _demo,
+            description="Track the bundled simulated flight (data_samples/sample_flight) from "
+                        "its frames, initialised from its frame-0 clicks: optical flow fused "
+                        "with the Kalman prediction, Harris corners, SR-UKF, RTS smoothing. "
+                        "Writes result.nc, result_smoothed.nc and PNG pictures (joint angles "
+                        "with 2-sigma bands against the truth, an image overlay, the 3D bat, "
+                        "accuracy and calibration) and prints an accuracy table."),
     Command("simulate", "simulate a flight and write a sequence folder",
             _simulate_arguments, _simulate,
             description="Simulate a bat flight (bat52, flapping forward flight), render it in "
