@@ -21,10 +21,13 @@ lint: $(STAMP)
 	$(BIN)/ruff check batbench tests benchmarks
 	$(BIN)/lint-imports
 
+# One BLAS thread: the filter's ~100x100 matrices gain nothing from threads, and on a shared
+# 2-core machine threads spinning against each other made tests several times slower.
 test: $(STAMP)
 	$(BIN)/ruff check batbench tests benchmarks
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -q tests
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q tests
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q --nbmake notebooks
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/filter_speed.py

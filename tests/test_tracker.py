@@ -96,7 +96,9 @@ def test_stepwise_calls_equal_run_and_order_is_checked(sequence, tracked):
         stepper.predict()
         stepper.measure()
         stepper.update()
-    np.testing.assert_array_equal(stepper.ds.q.values[:6], tracker.ds.q.values[:6])
+    # equal up to rounding (BLAS may use other threads outside run())
+    np.testing.assert_allclose(stepper.ds.q.values[:6], tracker.ds.q.values[:6], rtol=0,
+                               atol=1e-9)
     assert stepper.frame == 5
     assert np.isnan(stepper.ds.q.values[6:]).all()
 
