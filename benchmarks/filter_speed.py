@@ -161,16 +161,6 @@ def main() -> int:
 
     scheme = ScaledUnscentedTransform(alpha=1.0, beta=2.0, kappa=0.0)
     chol_process_noise = np.diag(process_std)
-    ours, our_times, our_cpu = [], [], []
-    estimate = initial
-    for z in measurements:
-        start, start_cpu = time.perf_counter(), time.process_time()
-        predicted = predict(estimate, model.transition, chol_process_noise, scheme=scheme)
-        estimate = update(predicted, z, model.measure, pixel_std, scheme=scheme).posterior
-        our_times.append(time.perf_counter() - start)
-        our_cpu.append(time.process_time() - start_cpu)
-        ours.append(estimate)
-
     probe = initial.mean + initial.chol_cov @ rng.standard_normal(n_x)
     for batched, single in ((model.measure, model.measure_point),
                             (model.transition, model.transition_point)):
@@ -182,14 +172,22 @@ def main() -> int:
     reference.P = initial.covariance
     reference.Q = np.diag(process_std**2)
     reference.R = np.diag(pixel_std**2)
-    reference_times, reference_cpu, max_rel_diff = [], [], 0.0
-    for z, our_estimate in zip(measurements, ours, strict=True):
+    # The two filters alternate step by step, so both see the same load on a shared machine.
+    our_times, our_cpu, reference_times, reference_cpu = [], [], [], []
+    max_rel_diff = 0.0
+    estimate = initial
+    for z in measurements:
+        start, start_cpu = time.perf_counter(), time.process_time()
+        predicted = predict(estimate, model.transition, chol_process_noise, scheme=scheme)
+        estimate = update(predicted, z, model.measure, pixel_std, scheme=scheme).posterior
+        our_times.append(time.perf_counter() - start)
+        our_cpu.append(time.process_time() - start_cpu)
         start, start_cpu = time.perf_counter(), time.process_time()
         reference.predict()
         reference.update(z)
         reference_times.append(time.perf_counter() - start)
         reference_cpu.append(time.process_time() - start_cpu)
-        for a, b in ((our_estimate.mean, reference.x), (our_estimate.covariance, reference.P)):
+        for a, b in ((estimate.mean, reference.x), (estimate.covariance, reference.P)):
             max_rel_diff = max(max_rel_diff, float(np.max(np.abs(a - b)) / np.max(np.abs(b))))
 
     def median_ms(samples):
