@@ -61,6 +61,8 @@ def _simulate_arguments(p: argparse.ArgumentParser) -> None:
                    choices=("roll", "turn", "pitch_up"),
                    help="add a manoeuvre (repeat for several)")
     p.add_argument("--distortion", action="store_true", help="mild lens distortion")
+    p.add_argument("--animal-scale", type=float, default=1.0, metavar="S",
+                   help="size of the bat relative to the model's default (default 1)")
     p.add_argument("--video", choices=("png", "mkv"), default="png",
                    help="frames as PNG folders (default: fast random access) or lossless "
                         "FFV1 .mkv videos (smaller)")
@@ -81,7 +83,7 @@ def _simulate(args: argparse.Namespace) -> int:
     config = SimulationConfig(n_frames=args.frames, n_camera=args.cameras,
                               size=tuple(args.size), seed=args.seed,
                               distortion=args.distortion, flight=flight, video=args.video,
-                              vary=not args.no_vary)
+                              vary=not args.no_vary, animal_scale=args.animal_scale)
     start = time.perf_counter()
     out = simulate(args.out, config, overwrite=args.overwrite, progress=not args.quiet)
     elapsed = time.perf_counter() - start

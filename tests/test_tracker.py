@@ -188,6 +188,22 @@ def test_triangulation_baseline_on_the_same_data(sequence):
     assert np.sqrt(np.nanmean(err[:, WING_AND_LEG] ** 2)) < 4.0
 
 
+def test_a_bat_larger_than_the_model_is_measured(tmp_path):
+    """The size factor is estimated at initialisation and held as a near-constant state."""
+    out = tmp_path / "big"
+    simulate(out, SimulationConfig(n_frames=40, seed=22, size=(768, 768), animal_scale=1.08),
+             progress=False)
+    seq = open_sequence(out)
+    t = Tracker(seq)
+    fit = t.initialize()
+    assert fit.scale == pytest.approx(1.08, abs=0.01)
+    t.run(progress=False)
+    scale = t.ds.state_mean.sel(state="scale").values
+    assert np.all(np.abs(scale[10:] - 1.08) < 0.005)
+    xyz_err = np.linalg.norm(t.ds.marker_xyz.values - seq.truth.marker_xyz.values, axis=-1)
+    assert np.median(xyz_err[10:]) < 1.5e-3
+
+
 def test_process_noise_estimate_recovers_a_known_density():
     """Sample the exact discretisation of white-noise acceleration, then estimate its density."""
     rng = np.random.default_rng(0)

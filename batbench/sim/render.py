@@ -431,8 +431,11 @@ def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camer
 
 
 def render_frame(model, q, rig, *, config: RenderConfig | None = None, rng=None,
-                 lengths=None) -> RenderedFrame:
+                 lengths=None, scale=None) -> RenderedFrame:
     """Render one pose ``q (n_q,)`` of ``model`` in every camera of ``rig``.
+
+    ``lengths`` (bone lengths, m) and ``scale`` (overall size factor) describe an animal other
+    than the model's default one.
 
     Returns
     -------
@@ -448,8 +451,8 @@ def render_frame(model, q, rig, *, config: RenderConfig | None = None, rng=None,
         raise InputError(f"render_frame stacks the cameras' images: they must share one size; "
                          f"got {sorted(sizes)} (render them one by one with render_view)")
     rng = np.random.default_rng(rng)
-    mesh = model.mesh(q, lengths=lengths)
-    markers = model.marker_positions(q, lengths=lengths)
+    mesh = model.mesh(q, lengths=lengths, scale=scale)
+    markers = model.marker_positions(q, lengths=lengths, scale=scale)
     views = [render_view(mesh.vertices, mesh.triangles, mesh.part, markers, mesh.marker_vertex,
                          cam, config=config, rng=rng) for cam in rig]
     return RenderedFrame(images=np.stack([v.image for v in views]),
@@ -457,7 +460,8 @@ def render_frame(model, q, rig, *, config: RenderConfig | None = None, rng=None,
                          uv=np.stack([v.uv for v in views]))
 
 
-def render_frames(model, q, rig, *, config: RenderConfig | None = None, rng=None, lengths=None):
+def render_frames(model, q, rig, *, config: RenderConfig | None = None, rng=None, lengths=None,
+                  scale=None):
     """Render poses ``q (F, n_q)`` one frame at a time (a generator of :class:`RenderedFrame`).
 
     Frames are produced lazily so a long sequence never sits in memory; the noise of frame
@@ -466,7 +470,8 @@ def render_frames(model, q, rig, *, config: RenderConfig | None = None, rng=None
     """
     q = np.asarray(q, dtype=float)
     for f, gen in enumerate(frame_generators(rng, len(q))):
-        yield render_frame(model, q[f], rig, config=config, rng=gen, lengths=lengths)
+        yield render_frame(model, q[f], rig, config=config, rng=gen, lengths=lengths,
+                           scale=scale)
 
 
 def frame_generators(rng, n_frames: int) -> list[np.random.Generator]:

@@ -81,6 +81,9 @@ class SimulationConfig:
         :mod:`batbench.io.video` for the measurements.
     name : str
         Sequence name (default: the output folder's name).
+    animal_scale : float
+        Size of the simulated animal relative to the model's default (1 = the model's bone
+        lengths); the tracker must estimate it.
     """
 
     n_frames: int = 240
@@ -99,6 +102,7 @@ class SimulationConfig:
     click_frame: int = 0
     video: str = "png"
     name: str = ""
+    animal_scale: float = 1.0
 
     def __post_init__(self):
         object.__setattr__(self, "size", (int(self.size[0]), int(self.size[1])))
@@ -196,7 +200,8 @@ def prepare(config: SimulationConfig | None = None) -> SimulationPlan:
     s_flight, s_rig, s_render, s_obs, s_click = np.random.SeedSequence(config.seed).spawn(5)
     flight = wingbeat(model, config.n_frames, config=config.flight,
                       rng=np.random.default_rng(s_flight) if config.vary else None)
-    rig = corridor_rig(model.marker_positions(flight.q), n_camera=config.n_camera,
+    rig = corridor_rig(model.marker_positions(flight.q, scale=config.animal_scale),
+                       n_camera=config.n_camera,
                        size=config.size, distance=config.camera_distance,
                        distortion=config.distortion, rng=np.random.default_rng(s_rig))
     return SimulationPlan(config=config, model=model, flight=flight, rig=rig,
@@ -233,7 +238,7 @@ def simulate(out, config: SimulationConfig | None = None, *, overwrite: bool = F
     plan = prepare(config)
     model, flight, rig = plan.model, plan.flight, plan.rig
     fps = flight.config.fps
-    marker_xyz = model.marker_positions(flight.q)
+    marker_xyz = model.marker_positions(flight.q, scale=config.animal_scale)
     gen_obs = np.random.default_rng(plan.observation_seed)
     gen_click = np.random.default_rng(plan.click_seed)
     n_frames, n_cam, n_marker = config.n_frames, len(rig), model.n_marker
@@ -245,7 +250,7 @@ def simulate(out, config: SimulationConfig | None = None, *, overwrite: bool = F
         visible = np.zeros((n_frames, n_cam, n_marker), dtype=bool)
         uv = np.zeros((n_frames, n_cam, n_marker, 2))
         frames = render_frames(model, flight.q, rig, config=config.render,
-                               rng=plan.render_seed)
+                               rng=plan.render_seed, scale=config.animal_scale)
         bar = tqdm(frames, total=n_frames, desc=f"simulate {out.name}", unit="frame",
                    disable=not progress)
         if config.video == "mkv":
