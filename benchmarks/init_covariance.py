@@ -18,11 +18,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from test_initialize import MODEL, four_camera_rig, mid_flight_pose  # noqa: E402
+from test_initialize import MODEL, make_scene  # noqa: E402
 from tqdm.auto import tqdm  # noqa: E402
 
 from batbench.tracker.initialize import fit_initial_pose  # noqa: E402
-from batbench.visibility import marker_visibility  # noqa: E402
 
 
 def main(argv=None):
@@ -31,12 +30,7 @@ def main(argv=None):
     parser.add_argument("--sigma", type=float, default=1.0, help="click noise, px")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    rng = np.random.default_rng(0)
-    rig = four_camera_rig()
-    q = mid_flight_pose(rng)
-    scale = 1.07
-    vis = marker_visibility(MODEL, q, rig, scale=scale)
-    uv = np.where(vis[..., None], rig.project(MODEL.marker_positions(q, scale=scale)), np.nan)
+    rig, q, scale, uv = make_scene()
     sigma = np.full(uv.shape[:2], args.sigma)
     fit0 = fit_initial_pose(MODEL, rig, uv, sigma, q_guess=q)
     noise_rng = np.random.default_rng(2)

@@ -28,15 +28,18 @@ def mid_flight_pose(rng):
     return MODEL.normalize(q)
 
 
-@pytest.fixture(scope="module")
-def scene():
-    rng = np.random.default_rng(0)
+def make_scene(seed=0, scale=1.07):
+    """Rig, mid-flight pose, size factor and exact clicks of the visible markers."""
     rig = four_camera_rig()
-    q = mid_flight_pose(rng)
-    scale = 1.07
+    q = mid_flight_pose(np.random.default_rng(seed))
     vis = marker_visibility(MODEL, q, rig, scale=scale)
     uv = np.where(vis[..., None], rig.project(MODEL.marker_positions(q, scale=scale)), np.nan)
     return rig, q, scale, uv
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene()
 
 
 def test_fit_recovers_pose_and_scale_from_exact_clicks(scene):

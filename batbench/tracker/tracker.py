@@ -200,21 +200,12 @@ class Tracker:
             frames = np.arange(n)
             uv = np.full((n, C, M, 2), np.nan)
             return frames, uv, np.full((n, C, M), np.nan), np.zeros((n, C, M), np.int8)
-        cams = [str(c) for c in obs[schema.CAMERA].values]
-        if cams != list(self.rig.names):
-            raise InputError(f"the observations' cameras {cams} do not match the calibration's "
-                             f"{list(self.rig.names)} (same names, same order)")
-        markers = [str(m) for m in obs[schema.MARKER].values]
-        unknown = [m for m in markers if m not in self.model.marker_names]
-        if unknown:
-            raise InputError(f"observations name markers {unknown} that model "
-                             f"{self.model.name!r} does not have; map them with a marker map")
+        cols = self._marker_columns(obs, "observations", InputError)
         frames = np.asarray(obs[schema.FRAME].values)
         n = frames.size
         uv = np.full((n, C, M, 2), np.nan)
         sigma = np.full((n, C, M), np.nan)
         source = np.zeros((n, C, M), np.int8)
-        cols = [self.model.marker_names.index(m) for m in markers]
         uv[:, :, cols] = obs["uv"].transpose(schema.FRAME, schema.CAMERA, schema.MARKER,
                                              schema.UV_AXIS).values
         if "sigma" in obs:
@@ -236,6 +227,19 @@ class Tracker:
                 csig[:, cols] = obs["click_sigma"].transpose(schema.CAMERA, schema.MARKER).values
             self._click_obs = (int(obs.attrs.get("click_frame", frames[0])), cuv, csig)
         return frames, uv, sigma, source
+
+    def _marker_columns(self, ds, what, error):
+        """Model-marker columns of a Dataset's markers, after checking its cameras and names."""
+        cams = [str(c) for c in ds[schema.CAMERA].values]
+        if cams != list(self.rig.names):
+            raise error(f"the {what}' cameras {cams} do not match the calibration's "
+                        f"{list(self.rig.names)} (same names, same order)")
+        markers = [str(m) for m in ds[schema.MARKER].values]
+        unknown = [m for m in markers if m not in self.model.marker_names]
+        if unknown:
+            raise error(f"{what} name markers {unknown} that model {self.model.name!r} does "
+                        "not have; map them with a marker map")
+        return [self.model.marker_names.index(m) for m in markers]
 
     def _allocate(self):
         frames = self._obs[0]
@@ -397,15 +401,7 @@ class Tracker:
                 ds = ds.sel({schema.FRAME: frame})
             uv = np.full((C, M, 2), np.nan)
             sig = np.full((C, M), self.config.click_sigma_px)
-            cams = [str(c) for c in ds[schema.CAMERA].values]
-            if cams != list(self.rig.names):
-                raise InitializationError(f"the clicks' cameras {cams} do not match the "
-                                          f"calibration's {list(self.rig.names)}")
-            markers = [str(m) for m in ds[schema.MARKER].values]
-            unknown = [m for m in markers if m not in self.model.marker_names]
-            if unknown:
-                raise InitializationError(f"clicks name unknown markers {unknown}")
-            cols = [self.model.marker_names.index(m) for m in markers]
+            cols = self._marker_columns(ds, "clicks", InitializationError)
             uv[:, cols] = ds["uv"].transpose(schema.CAMERA, schema.MARKER, schema.UV_AXIS).values
             if "sigma" in ds:
                 s = ds["sigma"].transpose(schema.CAMERA, schema.MARKER).values
