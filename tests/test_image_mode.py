@@ -208,3 +208,33 @@ def test_errors(sequence):
     no_frames.initialize()
     with pytest.raises(InputError, match="needs a sequence with frames"):
         no_frames.step()
+
+
+def _dots(centres, size=100):
+    v, u = np.mgrid[0:size, 0:size]
+    image = np.full((size, size), 30.0)
+    for cu, cv in centres:
+        image += 200 * np.exp(-((u - cu) ** 2 + (v - cv) ** 2) / (2 * 1.2**2))
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def test_a_wide_prediction_neither_blocks_nor_steals_from_narrow_ones():
+    from batbench.features import CornerReason, refine_markers
+
+    image = _dots([(20.3, 30.6), (28.7, 30.2), (85.0, 85.0)])
+    uv = np.array([[20.0, 31.0], [27.0, 28.0], [84.0, 86.0]])
+    cov = np.stack([0.25 * np.eye(2), 100.0 * np.eye(2), 100.0 * np.eye(2)])
+    # in one pass, the 10 px marker's gate makes its 8 px neighbour ambiguous
+    one_pass = refine_markers(image, uv, cov, config=ImageConfig().corners)
+    assert one_pass.reason[0] == CornerReason.AMBIGUOUS
+    evidence = ImageEvidence()
+    narrow = evidence._narrow(cov[None])[0]
+    assert narrow.tolist() == [True, False, False]
+    m = evidence._refine(image, uv, cov, narrow, ~narrow)
+    assert m.found.tolist() == [True, True, True]
+    np.testing.assert_allclose(m.uv, [[20.3, 30.6], [28.7, 30.2], [85.0, 85.0]], atol=0.2)
+    # a wide prediction centred on a dot a narrow marker measured does not take it
+    uv_steal = uv.copy()
+    uv_steal[1] = [20.5, 30.5]
+    m = evidence._refine(image, uv_steal, cov, narrow, ~narrow)
+    assert m.found[0] and not m.found[1] and m.reason[1] == CornerReason.AMBIGUOUS

@@ -19,7 +19,8 @@
    ``TrackerConfig.marker_sigma_px``).
 3. **Refinement** (§3.5, :func:`~batbench.features.refine_markers`): Harris features in windows
    sized from the fused covariance, for markers predicted visible (§3.4; the visibility is the
-   tracker's, computed from the Kalman prediction's mesh). Each found feature is a measurement
+   tracker's, computed from the Kalman prediction's mesh); wide predictions are searched
+   after and apart from the narrow ones (``wide_sigma``). Each found feature is a measurement
    with ``source = Source.CORNER`` and standard deviation ``CornerConfig.measurement_sigma``.
 
 **Flow-only measurements.** The paper measures only corners; the flow prediction only places
@@ -49,6 +50,8 @@ import numpy as np
 from batbench.errors import InputError
 from batbench.features import (
     CornerConfig,
+    CornerMeasurement,
+    CornerReason,
     FlowConfig,
     OpticalFlowTracker,
     fuse_predictions,
@@ -88,6 +91,16 @@ class ImageConfig:
     flow_fallback : bool
         Measure a marker at its flow prediction (``Source.FLOW``) where the corner search
         failed and the flow passed its checks.
+    wide_sigma : float or None
+        Predictions wider than this (standard deviation along the widest axis, px) are
+        searched in a second pass, apart from the narrow ones: a lost marker's uncertainty
+        grows while it is not measured, and in one pass its gate overlaps its neighbours', so
+        they become ambiguous, go unmeasured and grow in turn (measured with
+        ``prediction="kalman"``: seed 11 lost every marker by frame 34). In the second pass
+        wide markers are ambiguous only among themselves, and a dot a narrow marker claimed
+        (within ``CornerConfig.min_separation``) is not theirs. ``None``: ``max_half_window /
+        window_scale`` (5 px with the defaults), beyond which the search window no longer
+        covers the gate.
     snap_radius : float
         Search radius of :meth:`ImageEvidence.snap`, px.
     cached_frames : int
@@ -111,6 +124,7 @@ class ImageConfig:
     kalman_sigma_px: float | None = None
     start_sigma_max: float = 1.0
     flow_fallback: bool = False
+    wide_sigma: float | None = None
     snap_radius: float = 6.0
     cached_frames: int = 4
     prefetch: bool = True
@@ -122,6 +136,8 @@ class ImageConfig:
                              f"{self.prediction!r}")
         if self.kalman_sigma_px is not None and not self.kalman_sigma_px >= 0:
             raise InputError("ImageConfig.kalman_sigma_px must be >= 0 px or None")
+        if self.wide_sigma is not None and not self.wide_sigma > 0:
+            raise InputError("ImageConfig.wide_sigma must be > 0 px or None")
         if not (self.start_sigma_max >= 0 and self.snap_radius > 0):
             raise InputError("ImageConfig.start_sigma_max must be >= 0 and snap_radius > 0 px")
         if self.cached_frames < 2:
@@ -342,10 +358,11 @@ class ImageEvidence:
         sigma = np.full((C, M), np.nan)
         source = np.zeros((C, M), np.int8)
         corners = []
+        narrow = self._narrow(fused.cov)
         for c in range(C):
             want = visible[c] & np.isfinite(fused.uv[c]).all(-1)
             cov = np.where(want[:, None, None], fused.cov[c], np.eye(2))
-            m = refine_markers(images[c], fused.uv[c], cov, config=cfg.corners, requested=want)
+            m = self._refine(images[c], fused.uv[c], cov, want & narrow[c], want & ~narrow[c])
             corners.append(m)
             uv[c][m.found] = m.uv[m.found]
             sigma[c][m.found] = cfg.corners.measurement_sigma
@@ -357,6 +374,36 @@ class ImageEvidence:
                 source[c][use] = Source.FLOW
         self.last = {"flow": flows, "fused": fused, "corners": corners}
         return uv, sigma, source
+
+    def _narrow(self, cov) -> np.ndarray:
+        """``(C, M)`` True where the prediction's widest standard deviation <= ``wide_sigma``."""
+        limit = self.config.wide_sigma
+        if limit is None:
+            limit = self.config.corners.max_half_window / self.config.corners.window_scale
+        a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+        with np.errstate(invalid="ignore"):
+            widest = 0.5 * (a + c) + np.sqrt(0.25 * (a - c) ** 2 + b * b)
+            return widest <= limit**2
+
+    def _refine(self, image, uv, cov, narrow, wide) -> CornerMeasurement:
+        """Corners of the narrow predictions, then of the wide ones (see ``wide_sigma``)."""
+        corners = self.config.corners
+        first = refine_markers(image, uv, cov, config=corners, requested=narrow)
+        if not wide.any():
+            return first
+        second = refine_markers(image, uv, cov, config=corners, requested=wide)
+        found, reason = second.found.copy(), second.reason.copy()
+        if first.found.any() and found.any():
+            gap = np.linalg.norm(second.uv[found][:, None] - first.uv[first.found][None],
+                                 axis=-1)
+            taken = np.flatnonzero(found)[(gap < corners.min_separation).any(axis=1)]
+            found[taken], reason[taken] = False, CornerReason.AMBIGUOUS
+        use = wide[:, None]
+        return CornerMeasurement(
+            uv=np.where(found[:, None], second.uv, first.uv),
+            cov=np.where(found[:, None, None], second.cov, first.cov),
+            found=first.found | found, reason=np.where(wide, reason, first.reason),
+            distance=np.where(use[:, 0] & found, second.distance, first.distance))
 
     def snap(self, tracker, camera: int, uv, index: int):
         """Move a click onto the nearest Harris feature within ``snap_radius`` px.
