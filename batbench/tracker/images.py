@@ -77,6 +77,11 @@ class ImageConfig:
         optical flow alone (``"flow"``: markers without a flow prediction are not measured).
         The last two exist for the ablation (``benchmarks/ablation.py``).
     flow : FlowConfig
+        Default: ``levels=2`` (motions up to about 40 px per frame). Measured on the bundled
+        sample (every visible marker, 59 frame pairs, from the true positions; markers move up
+        to 20 px per frame): the same predictions as with 3 levels (6017 tracked, median error
+        0.086 px, 99th percentile 0.69 px) in 5.3 instead of 7.1 ms per frame of 4 cameras;
+        1 level lost 1.3 % of them.
     corners : CornerConfig
         Default: ``subpixel="harris"``. Measured on the bundled sample (every visible marker
         of every 4th frame, predictions 1 px off): median error 0.080 px, 95th percentile
@@ -119,7 +124,7 @@ class ImageConfig:
     """
 
     prediction: str = "fused"
-    flow: FlowConfig = field(default_factory=FlowConfig)
+    flow: FlowConfig = field(default_factory=lambda: FlowConfig(levels=2))
     corners: CornerConfig = field(default_factory=lambda: CornerConfig(subpixel="harris"))
     kalman_sigma_px: float | None = None
     start_sigma_max: float = 1.0
@@ -184,7 +189,7 @@ class ImageEvidence:
         if prediction is not None:
             config = dataclasses.replace(config, prediction=prediction)
         self.config = config
-        self._lk: OpticalFlowTracker | None = None
+        self._lk: dict[int, OpticalFlowTracker] = {}
         self._frames: OrderedDict = OrderedDict()     # (camera, frame) -> image or Future
         self._reader: ThreadPoolExecutor | None = None
         self.last: dict = {}
@@ -248,11 +253,12 @@ class ImageEvidence:
             if key not in self._frames:
                 self._request(tracker, key)
 
-    def _flow_tracker(self, n_camera: int) -> OpticalFlowTracker:
-        if self._lk is None:
-            self._lk = OpticalFlowTracker(self.config.flow,
-                                            max_cached=max(8, 2 * n_camera + 2))
-        return self._lk
+    def _flow_tracker(self, camera: int) -> OpticalFlowTracker:
+        """One tracker (and pyramid cache) per camera."""
+        lk = self._lk.get(camera)
+        if lk is None:
+            lk = self._lk[camera] = OpticalFlowTracker(self.config.flow, max_cached=4)
+        return lk
 
     # ------------------------------------------------------------------ the evidence protocol
     def start_points(self, tracker, index: int, wanted=None) -> np.ndarray:
@@ -296,7 +302,7 @@ class ImageEvidence:
         return u0, v0, u1, v1
 
     def _flow(self, tracker, c, image0, image1, start, f0, f1):
-        lk = self._flow_tracker(len(tracker.rig))
+        lk = self._flow_tracker(c)
         if not self.config.crop_flow:
             return lk.predict(image0, image1, start, camera=c, frame=f0, next_frame=f1)
         u0, v0, u1, v1 = box = self.flow_box(start, image0.shape)
@@ -357,18 +363,18 @@ class ImageEvidence:
         uv = np.full((C, M, 2), np.nan)
         sigma = np.full((C, M), np.nan)
         source = np.zeros((C, M), np.int8)
-        corners = []
         narrow = self._narrow(fused.cov)
-        for c in range(C):
-            want = visible[c] & np.isfinite(fused.uv[c]).all(-1)
-            cov = np.where(want[:, None, None], fused.cov[c], np.eye(2))
-            m = self._refine(images[c], fused.uv[c], cov, want & narrow[c], want & ~narrow[c])
-            corners.append(m)
+        want = visible & np.isfinite(fused.uv).all(-1)
+        cov = np.where(want[..., None, None], fused.cov, np.eye(2))
+        corners = [self._refine(images[c], fused.uv[c], cov[c], want[c] & narrow[c],
+                                want[c] & ~narrow[c]) for c in range(C)]
+        for c, m in enumerate(corners):
+            want_c = want[c]
             uv[c][m.found] = m.uv[m.found]
             sigma[c][m.found] = cfg.corners.measurement_sigma
             source[c][m.found] = Source.CORNER
             if cfg.flow_fallback:
-                use = want & ~m.found & np.isfinite(flow_uv[c]).all(-1)
+                use = want_c & ~m.found & np.isfinite(flow_uv[c]).all(-1)
                 uv[c][use] = flow_uv[c][use]
                 sigma[c][use] = np.sqrt(flow_cov[c][use, 0, 0])
                 source[c][use] = Source.FLOW
