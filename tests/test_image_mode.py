@@ -7,6 +7,7 @@ errors. The 240-frame accuracy runs are ``benchmarks/ablation.py`` and ``batbenc
 
 from __future__ import annotations
 
+import json
 import tomllib
 
 import numpy as np
@@ -238,3 +239,64 @@ def test_a_wide_prediction_neither_blocks_nor_steals_from_narrow_ones():
     uv_steal[1] = [20.5, 30.5]
     m = evidence._refine(image, uv_steal, cov, narrow, ~narrow)
     assert m.found[0] and not m.found[1] and m.reason[1] == CornerReason.AMBIGUOUS
+
+
+def _benchmark(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"_bench_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_ablation_benchmark_fast_version(sequence, capsys):
+    ablation = _benchmark("ablation")
+    assert ablation.main(["--no-sample", "--seeds", "--sequence", str(sequence.path),
+                          "--frames", "10", "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    report = json.loads(out[-1])
+    rows = {r["mode"]: r for r in report["results"]}
+    assert list(rows) == ["kalman", "flow", "fused", "fused+fallback"]
+    for r in rows.values():
+        assert r["frames"] == 10 and 0 <= r["lost_frame_fraction"] <= 1
+        assert r["corrections"] == r["lost"] + r["wrong"]
+        assert r["filtered"]["rms"] > 0 and r["smoothed"]["worst_joint"]
+    assert rows["fused"]["filtered"]["rms"] < 1.5 and rows["fused"]["corrections"] == 0
+    assert rows["fused"]["flow_measurements"] == 0
+    assert len(out) == 2 + 4 + 1                         # header, one row each, the JSON
+
+
+def test_interaction_counts_lost_and_wrong_by_their_definitions(sequence):
+    ablation = _benchmark("ablation")
+    truth = sequence.truth.isel(frame=slice(0, 3))
+    dims = ("frame", "camera", "marker")
+    uv = truth.uv.transpose(*dims, "uv_axis").values.copy()
+    visible = truth.visible.transpose(*dims).values.astype(bool)
+    uv[~visible] = np.nan
+    source = np.where(visible, Source.CORNER, Source.NONE).astype(np.int8)
+    m = int(np.flatnonzero(visible[1].any(axis=0))[0])
+    uv[1, :, m] = np.nan                       # frame 1: marker m measured in no camera
+    source[1, :, m] = Source.NONE
+    c = int(np.flatnonzero(visible[2, :, m])[0])
+    uv[2, c, m] += [2.0, 2.5]                  # frame 2: 3.2 px off, used: wrong
+    track = truth.assign(observed_uv=((*dims, "uv_axis"), uv),
+                         observed_source=(dims, source))
+    counts = ablation.interaction(track, truth)
+    assert counts["lost"] == 1 and counts["wrong"] == 1 and counts["corrections"] == 2
+    assert counts["lost_frame_fraction"] == 0.5           # frames 1 and 2 (0 is the clicks)
+
+
+def test_pipeline_speed_benchmark_runs(capsys):
+    from batbench.demo import SAMPLE
+
+    if not (SAMPLE / "sequence.toml").is_file():
+        pytest.skip(f"{SAMPLE} absent")
+    assert _benchmark("pipeline_speed").main(["--frames", "4", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["frames_per_second"] > 0 and report["cameras"] == 4
+    stages = report["breakdown_ms_per_frame"]
+    for stage in ("read frames", "optical flow", "corners", "visibility", "update"):
+        assert stages[stage] > 0
