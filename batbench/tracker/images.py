@@ -9,7 +9,8 @@
    start_sigma_max``: corner measurements and corrections) and not itself a flow measurement
    (flow chained on flow drifts with the texture), else the projection of the previous
    posterior mean. The initial clicks (1.5 px) are therefore not used as start points:
-   the model fitted to all clicks of all cameras projects closer to the dots than any one click.
+   the model fitted to all clicks of all cameras projects closer to the dots than any one click
+   (bundled sample, frame 0: 0.78 px median, 1.7 px 95th percentile, against 1.74 / 3.3 px).
    Only markers visible at both frames are tracked: a marker hidden at ``i - 1`` has no image
    of its own there, its flow would follow whatever hides it.
 2. **Fusion** (§3.3.3, eq. 9, :func:`~batbench.features.fuse_predictions`) with the Kalman
@@ -28,8 +29,9 @@ and sizes the search. With ``flow_fallback=True`` a marker whose corner search f
 feature, or ambiguous) but whose flow prediction passed its checks is measured at the flow
 prediction with ``source = Source.FLOW`` and the flow's own standard deviation (at least
 ``FlowConfig.sigma_flow``); it is never a start point of the next frame's flow (flow chained
-on flow drifts with the texture it follows). Off by default, as in the paper; its effect is
-measured by ``benchmarks/ablation.py``.
+on flow drifts with the texture it follows). Off by default, as in the paper: on the bundled
+sample and seeds 11 and 12 (``benchmarks/ablation.py``) the fused prediction loses no marker,
+so the fallback changes the RMS errors by less than 0.01 degree.
 
 User corrections are applied by the tracker after :meth:`ImageEvidence.measure` and keep
 ``Source.USER``; :meth:`ImageEvidence.snap` moves a correction click onto the nearest Harris
