@@ -33,6 +33,23 @@ Flights: the bundled sample and freshly simulated flights of other seeds (defaul
 * ``frames_per_second`` of tracking (filter and images; smoothing excluded) and
   ``diverged_frames``.
 
+Measured (240 frames each; RMS filtered / smoothed, worst joint filtered / smoothed):
+
+==============  ==============  =============  ===================  ====================
+flight          kalman          flow           fused                fused+fallback
+==============  ==============  =============  ===================  ====================
+sample (7)      0.76 / 0.65     0.75 / 0.66    0.72 / 0.65          0.73 / 0.65
+                21 lost         0 lost         2.61 / 2.85 hip rot  0 lost
+seed 11         0.94 / 0.87     0.96 / 0.87    0.93 / 0.87          0.93 / 0.86
+                20 lost         0 lost         3.27 / 3.67 hip rot  1 wrong
+seed 12         4.92 / 2.86     1.32 / 0.78    1.31 / 0.78          1.31 / 0.78
+                105 lost (35%)  0 lost         6.80 / 3.56 hip rot  0 lost
+==============  ==============  =============  ===================  ====================
+
+The flow carries the search through the first frames, where the Kalman prediction is wide
+(seed 12's clicks leave the hip rotation free); fused and flow-only agree within 0.03 degree.
+The worst joint is the hip rotation everywhere (in marker mode too).
+
 Usage: ``python benchmarks/ablation.py [--seeds 11 12] [--frames 240] [--no-sample]
 [--sequence DIR ...] [--modes kalman flow fused fused+fallback] [--json]``; with ``--json`` the
 last line is one JSON object ``{"results": [...], "config": {...}}``.
