@@ -33,18 +33,24 @@ Flights: the bundled sample and freshly simulated flights of other seeds (defaul
 * ``frames_per_second`` of tracking (filter and images; smoothing excluded) and
   ``diverged_frames``.
 
-Measured (240 frames each; RMS filtered / smoothed, worst joint filtered / smoothed):
+Measured (240 frames each; degrees; "lost" (frame, marker) pairs, "wrong" measurements):
 
-==============  ==============  =============  ===================  ====================
-flight          kalman          flow           fused                fused+fallback
-==============  ==============  =============  ===================  ====================
-sample (7)      0.76 / 0.65     0.75 / 0.66    0.72 / 0.65          0.73 / 0.65
-                21 lost         0 lost         2.61 / 2.85 hip rot  0 lost
-seed 11         0.94 / 0.87     0.96 / 0.87    0.93 / 0.87          0.93 / 0.86
-                20 lost         0 lost         3.27 / 3.67 hip rot  1 wrong
-seed 12         4.92 / 2.86     1.32 / 0.78    1.31 / 0.78          1.31 / 0.78
-                105 lost (35%)  0 lost         6.80 / 3.56 hip rot  0 lost
-==============  ==============  =============  ===================  ====================
+==============  ==============  ===========  ===========  ===================  ====  =====
+flight          prediction      RMS filt.    RMS smth.    worst filt. / smth.  lost  wrong
+==============  ==============  ===========  ===========  ===================  ====  =====
+sample (7)      kalman          0.76         0.65         2.60 / 2.85          21    0
+sample (7)      flow            0.75         0.66         2.62 / 2.87          0     0
+sample (7)      fused           0.72         0.65         2.61 / 2.85          0     0
+sample (7)      fused+fallback  0.73         0.65         2.62 / 2.86          0     0
+seed 11         kalman          0.94         0.87         3.27 / 3.66          20    1
+seed 11         flow            0.96         0.87         3.24 / 3.66          0     0
+seed 11         fused           0.93         0.87         3.27 / 3.67          0     1
+seed 11         fused+fallback  0.93         0.86         3.29 / 3.65          0     1
+seed 12         kalman          4.92         2.86         30.6 / 16.4          105   1
+seed 12         flow            1.32         0.78         6.84 / 3.56          0     0
+seed 12         fused           1.31         0.78         6.80 / 3.56          0     0
+seed 12         fused+fallback  1.31         0.78         6.82 / 3.55          0     0
+==============  ==============  ===========  ===========  ===================  ====  =====
 
 The flow carries the search through the first frames, where the Kalman prediction is wide
 (seed 12's clicks leave the hip rotation free); fused and flow-only agree within 0.03 degree.
