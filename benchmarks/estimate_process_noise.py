@@ -4,9 +4,16 @@ The paper estimated its acceleration covariance from 135 tracked flights; we hav
 flights, so we use simulated ones of seeds that no test or benchmark tracks (100-119; half with
 manoeuvres). Each pose entry gets the density that its second differences imply under the
 white-noise-acceleration model (:func:`batbench.tracker.estimate_process_noise`), the larger of
-its left and right values, times a margin of 1.5, and a floor for entries the simulation does not
-move (a real bat rolls and yaws): 0.5 m s^-1.5, 2 s^-1.5 for the quaternion, 5 rad s^-1.5 for
-joints. The result is written to ``batbench/tracker/process_noise_bat52.toml``.
+its left and right values, times a margin, and a floor for entries the simulation does not move (a
+real bat rolls and yaws): 0.5 m s^-1.5, 2 s^-1.5 for the quaternion, 5 rad s^-1.5 for joints.
+The result is written to ``batbench/tracker/process_noise_bat52.toml``.
+
+The margin was chosen on training flights (seeds 100-102, 150 frames, marker mode) by the
+calibration of the reported uncertainty, the fraction of (frame, joint) whose truth lies within
++-2 sigma (95% is ideal): margin 1.5 gave 92.3% (RMS 0.81 deg filtered, 0.46 smoothed), 3 gave
+96.6% (0.75, 0.36), 6 gave 97.3% (0.79, 0.38). The predictive log-likelihood per frame prefers
+1.5 slightly (-174.3 against -176.6 and -183.9): it is dominated by the well observed wing
+markers, while a smaller margin leaves the weakly observed legs overconfident.
 
 Usage: ``python benchmarks/estimate_process_noise.py [--write]``
 """
@@ -23,7 +30,7 @@ from batbench.sim import MANOEUVRES, FlightConfig, wingbeat
 from batbench.tracker import estimate_process_noise
 from batbench.tracker.config import dof_group
 
-MARGIN = 1.5
+MARGIN = 3.0
 FLOORS = {"body_position": 0.5, "body_orientation": 2.0}
 JOINT_FLOOR = 5.0
 OUT = Path(__file__).resolve().parents[1] / "batbench" / "tracker" / "process_noise_bat52.toml"

@@ -165,6 +165,11 @@ class ArticulatedModel:
         return tuple(s.name for s in self.segments)
 
     @cached_property
+    def _all_axes(self) -> np.ndarray:
+        """Joint axes of one side in ``side_dof_names`` order ``(n_side_dof, 3)``."""
+        return np.concatenate([s.axes for s in self.segments], axis=0)
+
+    @cached_property
     def default_lengths(self) -> np.ndarray:
         """Default bone lengths of one side ``(n_segment,)``, metres, scale applied."""
         return np.array([s.length for s in self.segments]) * self.scale
@@ -239,6 +244,8 @@ class ArticulatedModel:
         angles = q[..., len(BODY_DOF_NAMES):].reshape(*batch, n_side, -1)   # (..., side, 23)
         rots = [None] * n_seg
         origins = [None] * n_seg
+        # every joint rotation of every side in one vectorised call: (..., side, 23, 3, 3)
+        joints = axis_angle_to_matrix(self._all_axes, angles)
         col = 0
         for i, seg in enumerate(self.segments):
             if seg.parent < 0:
@@ -251,10 +258,8 @@ class ArticulatedModel:
                     origin = origin + R_parent[..., :, 0] * L[..., seg.parent, None]
             R = R_parent @ seg.rest
             k = len(seg.dof_names)
-            if k:
-                joint = axis_angle_to_matrix(seg.axes, angles[..., col:col + k])  # (...,side,k,3,3)
-                for j in range(k):
-                    R = R @ joint[..., j, :, :]
+            for j in range(k):
+                R = R @ joints[..., col + j, :, :]
             col += k
             rots[i], origins[i] = R, origin
         rotations = np.stack(np.broadcast_arrays(*rots), axis=-3)

@@ -188,6 +188,7 @@ class Tracker:
         self._pending = None        # measurements of the frame being processed
         self.smoothed: xr.Dataset | None = None
         self.messages: list[str] = []
+        self._blas_depth = 0
 
     # ------------------------------------------------------------------ set-up
     def _align_observations(self, obs, sequence):
@@ -592,10 +593,22 @@ class Tracker:
                        + "; ".join(new[:5]) + (" ..." if len(new) > 5 else ""))
         return self.ds
 
+    @contextlib.contextmanager
     def _blas_limits(self):
-        if not self.config.blas_threads:
-            return contextlib.nullcontext()
-        return threadpool_limits(limits=self.config.blas_threads, user_api="blas")
+        # entering threadpoolctl costs ~1.7 ms: once per run(), not again for every step()
+        if not self.config.blas_threads or self._blas_depth:
+            self._blas_depth += 1
+            try:
+                yield
+            finally:
+                self._blas_depth -= 1
+            return
+        self._blas_depth += 1
+        try:
+            with threadpool_limits(limits=self.config.blas_threads, user_api="blas"):
+                yield
+        finally:
+            self._blas_depth -= 1
 
     # ------------------------------------------------------------------ corrections, rewind
     def correct(self, camera, marker, uv, sigma=None, *, snap=True):
