@@ -167,6 +167,9 @@ def _track(args: argparse.Namespace) -> int:
     fit = tracker.initialize(frame=args.start)
     print(f"initialised at frame {tracker.frame}: scale {fit.scale:.3f}, click residual "
           f"{fit.rms_whitened:.2f} sigma (rms)")
+    if fit.unobserved:
+        print("  left to the prior at the start (the clicks do not determine them): "
+              + ", ".join(fit.unobserved))
     if fit.weak:
         print("  loosely determined at the start (std > 10 degrees): " + ", ".join(fit.weak))
     tracker.run(stop=args.stop, progress=not args.quiet)

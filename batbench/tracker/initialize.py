@@ -59,7 +59,8 @@ class InitialFit:
     rms_whitened : float
         RMS of the click residuals divided by their sigma (about 1 for a good fit).
     unobserved : tuple of str
-        Degrees of freedom left to the prior (empty unless ``allow_unobserved``).
+        Joints the clicks leave to the prior: the pose makes them ambiguous although their
+        markers are clicked, or (with ``allow_unobserved``) their markers are missing.
     weak : tuple of str
         Joints the clicks determine only loosely (standard deviation above 10 degrees); the
         tracker refines them over the following frames.
@@ -326,18 +327,15 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     weak = tuple(model.joint_names[i] for i in np.flatnonzero(
         (post_std > np.radians(10)) & (post_std <= 0.9 * prior_std)))
     unobserved = tuple(model.joint_names[i] for i in unobserved_idx)
-    if unobserved and not allow_unobserved:
-        needed = _markers_for(model, q_star, unobserved_idx, views)
-        if needed:
-            hint = f"click {', '.join(needed)} in at least two cameras"
-        else:
-            hint = ("every marker they move is clicked, so the pose itself leaves them "
-                    "ambiguous (a straight joint hides the rotation about its bone): "
-                    "initialise at another frame")
+    # Missing markers are an error; a joint whose markers are all clicked but that the pose
+    # leaves ambiguous (a nearly straight knee hides the hip's rotation) is only reported: the
+    # prior holds it and the following frames determine it.
+    needed = _markers_for(model, q_star, unobserved_idx, views) if unobserved else []
+    if needed and not allow_unobserved:
         raise InitializationError(
             "too few markers to initialise: the clicks do not determine "
-            f"{', '.join(unobserved)}; {hint} (or pass allow_unobserved=True to leave them "
-            "to the prior)")
+            f"{', '.join(unobserved)}; click {', '.join(needed)} in at least two cameras "
+            "(or pass allow_unobserved=True to leave them to the prior)")
     if not estimate_scale:
         cov[n_q, :] = cov[:, n_q] = 0.0
         cov_clicks[n_q, :] = cov_clicks[:, n_q] = 0.0
