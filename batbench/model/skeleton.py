@@ -237,6 +237,10 @@ class ArticulatedModel:
         tips : (..., n_side, n_segment, 3) ndarray
             End point of each bone, metres.
         """
+        return self._chain(q, lengths=lengths, scale=scale, rotations=True)
+
+    def _chain(self, q, *, lengths=None, scale=None, rotations=True):
+        """The kinematic chain; ``rotations=False`` skips what only frames need."""
         q = self._check_q(q)
         batch = q.shape[:-1]
         n_side, n_seg = len(self.sides), len(self.segments)
@@ -262,20 +266,23 @@ class ArticulatedModel:
                 R = R @ joints[..., col + j, :, :]
             col += k
             rots[i], origins[i] = R, origin
-        rotations = np.stack(np.broadcast_arrays(*rots), axis=-3)
         origins = np.stack(np.broadcast_arrays(*origins), axis=-2)
-        tips = origins + rotations[..., :, 0] * L[..., :, None]
+        axes_x = np.stack(np.broadcast_arrays(*[r[..., :, 0] for r in rots]), axis=-2)
+        tips = origins + axes_x * L[..., :, None]
         # right side (and any further side) = left description mirrored through x-z
         mirror = np.array([1.0, -1.0, 1.0])
         side_sign = np.ones((n_side, 1, 3))
         side_sign[1:] = mirror
         origins = origins * side_sign
         tips = tips * side_sign
-        rotations = rotations * side_sign[..., None] * side_sign[..., None, :]
         if scale is not None:
             factor = np.asarray(scale, dtype=float)[..., None, None, None]
             origins, tips = origins * factor, tips * factor
-        return rotations, origins, tips
+        if not rotations:
+            return None, origins, tips
+        frames = np.stack(np.broadcast_arrays(*rots), axis=-3)
+        frames = frames * side_sign[..., None] * side_sign[..., None, :]
+        return frames, origins, tips
 
     def body_pose(self, q):
         """Body rotation ``(..., 3, 3)`` (body -> world) and position ``(..., 3)`` (m)."""
@@ -297,7 +304,7 @@ class ArticulatedModel:
 
     def points_body(self, q, *, lengths=None, scale=None) -> tuple[np.ndarray, tuple]:
         """Every named point in the body frame ``(..., n_point, 3)`` and the names ``(side, p)``."""
-        _, origins, tips = self.segment_frames(q, lengths=lengths, scale=scale)
+        _, origins, tips = self._chain(q, lengths=lengths, scale=scale, rotations=False)
         batch = origins.shape[:-3]
         factor = 1.0 if scale is None else np.asarray(scale, dtype=float)[..., None]
         names, arrays = [], []
@@ -322,7 +329,7 @@ class ArticulatedModel:
     def to_world(self, q, xyz_body):
         """Body-frame points ``(..., n, 3)`` to world coordinates with the body pose of ``q``."""
         R, p = self.body_pose(q)
-        return np.einsum("...ij,...nj->...ni", R, xyz_body) + p[..., None, :]
+        return np.matmul(xyz_body, np.swapaxes(R, -1, -2)) + p[..., None, :]
 
     def marker_positions(self, q, *, lengths=None, scale=None) -> np.ndarray:
         """World positions of the markers ``(..., n_marker, 3)``, metres.
