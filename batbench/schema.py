@@ -28,7 +28,7 @@ import xarray as xr
 __all__ = [
     "FRAME", "TIME", "CAMERA", "MARKER", "DOF", "ANGLE", "STATE", "STATE_COL", "XYZ_AXIS",
     "UV_AXIS", "UV_AXIS_COL", "Source", "VARIABLES", "observations_dataset", "truth_dataset",
-    "annotate", "global_attrs", "PIXEL_CONVENTION",
+    "annotate", "global_attrs", "coordinates", "PIXEL_CONVENTION",
 ]
 
 FRAME, TIME, CAMERA, MARKER = "frame", "time", "camera", "marker"
@@ -135,7 +135,8 @@ def global_attrs(*, title: str, model: str, fps: float, **extra) -> dict:
     return attrs
 
 
-def _coords(frames, fps, cameras=None, markers=None):
+def coordinates(frames, fps, cameras=None, markers=None):
+    """Coordinates ``frame``, ``time`` (s), ``camera``, ``marker`` and ``uv_axis`` of a Dataset."""
     frames = np.asarray(frames, dtype=np.int64)
     coords = {FRAME: frames, TIME: (FRAME, frames / float(fps))}
     if cameras is not None:
@@ -169,7 +170,7 @@ def observations_dataset(uv, sigma, source, *, frames, fps, cameras, markers, ti
             "sigma": (VARIABLES["sigma"][0], np.asarray(sigma, dtype=float)),
             "source": (VARIABLES["source"][0], np.asarray(source, dtype=np.int8)),
         },
-        coords=_coords(frames, fps, cameras, markers),
+        coords=coordinates(frames, fps, cameras, markers),
         attrs=global_attrs(title=title or "batbench 2D marker observations", model=model,
                            fps=fps, **attrs),
     )
@@ -183,7 +184,7 @@ def truth_dataset(q, joint_angle_deg, marker_xyz, uv, visible, *, frames, fps, c
     Shapes: ``q (F, n_q)``, ``joint_angle_deg (F, n_angle)`` degrees, ``marker_xyz (F, M, 3)`` m,
     ``uv (F, C, M, 2)`` px, ``visible (F, C, M)`` bool.
     """
-    coords = _coords(frames, fps, cameras, markers)
+    coords = coordinates(frames, fps, cameras, markers)
     coords[DOF] = np.asarray(list(dof_names), dtype=str)
     coords[ANGLE] = np.asarray(list(angle_names), dtype=str)
     coords[XYZ_AXIS] = np.array(["x", "y", "z"], dtype=str)

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import xarray as xr
 
 from batbench.errors import FormatError
+from batbench.io.sequence import write_netcdf
 
 __all__ = ["save_track", "open_track"]
 
@@ -16,20 +15,14 @@ _REQUIRED = ("q", "joint_angle", "marker_xyz")
 
 
 def save_track(ds: xr.Dataset, path) -> Path:
-    """Write a track Dataset to NetCDF atomically (a temporary file, then a rename).
+    """Write a track Dataset to NetCDF-4 atomically (a temporary file, then a rename).
 
-    An interrupted write never leaves a half-written file in place of a good one.
+    An interrupted write never leaves a half-written file in place of a good one; variables are
+    zlib-compressed losslessly (:func:`batbench.io.sequence.write_netcdf`).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        ds.to_netcdf(tmp, engine="netcdf4")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_netcdf(ds, path)
     return path
 
 

@@ -268,7 +268,7 @@ class Tracker:
         }
         self._arrays = data
         ds_vars = {k: (v[k][0] if k in v else (schema.FRAME,), a) for k, a in data.items()}
-        coords = schema._coords(frames, self.fps, self.rig.names, self.model.marker_names)
+        coords = schema.coordinates(frames, self.fps, self.rig.names, self.model.marker_names)
         coords[schema.DOF] = np.asarray(self.model.dof_names, dtype=str)
         coords[schema.ANGLE] = np.asarray(self.model.angle_names, dtype=str)
         coords[schema.XYZ_AXIS] = np.array(["x", "y", "z"], dtype=str)
