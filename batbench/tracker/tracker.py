@@ -66,8 +66,9 @@ class _MeasurementModel:
     prediction statistics were computed from, and an identical input gives an identical output.
     """
 
-    def __init__(self, model, rig, layout):
+    def __init__(self, model, rig, layout, *, limits=None):
         self.model, self.rig, self.layout = model, rig, layout
+        self.limits = limits            # (n_q, 2): sigma points are clipped into them
         self._last = None
 
     def pixels(self, x):
@@ -76,6 +77,11 @@ class _MeasurementModel:
                 self._last[0], x):
             return self._last[1]
         q = x[..., self.layout.q]
+        if self.limits is not None:
+            # sigma points beyond a joint limit are evaluated on the limit (sigma-point
+            # constraining, Kandepu, Foss & Imsland 2008): a joint that cannot go there must not
+            # pull the estimate towards a mirror solution that only exists past its limit
+            q = np.clip(q, self.limits[:, 0], self.limits[:, 1])
         xyz = self.model.marker_positions(q, scale=self.layout.scale_of(x))
         uv = self.rig.project(xyz)                                   # (k, C, M, 2)
         self._last = (x.copy(), uv)
@@ -164,7 +170,9 @@ class Tracker:
                                   has_scale=self.config.estimate_scale)
         self.scheme = ScaledUnscentedTransform(self.config.sigma_alpha, self.config.sigma_beta,
                                                self.config.sigma_kappa)
-        self._h = _MeasurementModel(self.model, self.rig, self.layout)
+        self._h = _MeasurementModel(self.model, self.rig, self.layout,
+                                    limits=self.model.limits if self.config.enforce_limits
+                                    else None)
         self._F = transition_matrix(self.layout, self.dt)
         sig = [self.config.process_noise.for_dof(n) for n in self.model.dof_names]
         self._chol_q = chol_process_noise(self.layout, self.dt, sig,
