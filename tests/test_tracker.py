@@ -26,7 +26,7 @@ from batbench.tracker import (
     estimate_process_noise,
 )
 from batbench.tracker.baseline import triangulation_baseline
-from batbench.tracker.dynamics import QuaternionConstraint, chol_process_noise, transition_matrix
+from batbench.tracker.dynamics import PoseConstraint, chol_process_noise, transition_matrix
 
 WING_AND_LEG = slice(3, None)     # angle axis: body roll/pitch/yaw first, then the joints
 
@@ -225,7 +225,7 @@ def test_quaternion_constraint_projects_mean_and_covariance():
     mean = rng.normal(size=16)
     A = rng.normal(size=(16, 16))
     g = Gaussian.from_covariance(mean, A @ A.T + np.eye(16))
-    out = QuaternionConstraint(layout, radial_std=1e-4)(g)
+    out = PoseConstraint(layout, radial_std=1e-4)(g)
     u = out.mean[3:7]
     assert np.linalg.norm(u) == pytest.approx(1.0, abs=1e-12)
     assert abs(out.mean[11:15] @ u) < 1e-12

@@ -13,7 +13,7 @@ import numpy as np
 
 from batbench.filtering import Gaussian
 
-__all__ = ["StateLayout", "transition_matrix", "chol_process_noise", "QuaternionConstraint",
+__all__ = ["StateLayout", "transition_matrix", "chol_process_noise", "PoseConstraint",
            "estimate_process_noise"]
 
 
@@ -122,8 +122,9 @@ def chol_process_noise(layout: StateLayout, dt: float, sigma_per_dof, scale_sigm
 
 
 @dataclass(frozen=True)
-class QuaternionConstraint:
-    """Project a state onto the unit-quaternion constraint (mean and covariance).
+class PoseConstraint:
+    """Project a state onto the unit-quaternion constraint (mean and covariance) and, with
+    ``lower``/``upper``, its mean onto the joint limits.
 
     The mean's quaternion is divided by its norm and its rate's radial part is removed. The
     covariance is mapped by the Jacobian of that projection, ``J = (I - u u^T) / |q|`` on the

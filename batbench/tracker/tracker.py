@@ -34,7 +34,7 @@ from batbench.model.rotations import quat_to_euler
 from batbench.schema import Source
 from batbench.tracker.config import TrackerConfig
 from batbench.tracker.dynamics import (
-    QuaternionConstraint,
+    PoseConstraint,
     StateLayout,
     chol_process_noise,
     transition_matrix,
@@ -177,11 +177,10 @@ class Tracker:
         sig = [self.config.process_noise.for_dof(n) for n in self.model.dof_names]
         self._chol_q = chol_process_noise(self.layout, self.dt, sig,
                                           self.config.process_noise.scale)
-        limits = self.model.limits
-        self._constraint = QuaternionConstraint(
-            self.layout, lower=np.where(np.isfinite(limits[:, 0]), limits[:, 0], -np.inf),
-            upper=np.where(np.isfinite(limits[:, 1]), limits[:, 1], np.inf)) \
-            if self.config.enforce_limits else QuaternionConstraint(self.layout)
+        limits = self.model.limits if self.config.enforce_limits else None
+        self._constraint = PoseConstraint(
+            self.layout, lower=None if limits is None else limits[:, 0],
+            upper=None if limits is None else limits[:, 1])
         self._obs = self._align_observations(observations, sequence)
         self._title = title or "batbench track"
         self.evidence = evidence if evidence is not None else _evidence_for_mode(mode)
