@@ -115,7 +115,12 @@ class TrackerConfig:
         lie ``alpha * sqrt(n_state + kappa)`` standard deviations from the mean: with 107 states
         and alpha = 1 that is 10 sigma, far into the nonlinearity of the kinematics (a weakly
         determined joint with 10 degrees of spread would be sampled at 100 degrees). alpha = 0.3
-        puts them at about 3 sigma; its negative zeroth weight is applied as a Cholesky downdate.
+        puts them at about 3 sigma. Its zeroth covariance weight is ``2 - 1/alpha**2 - alpha**2
+        + beta``: with the Gaussian-optimal beta = 2 it is -7.2, a Cholesky downdate in every
+        step and the filter's slower array-form update; beta = 9.3 makes it +0.1, which lets
+        the update use the information form (marker mode 56 -> 72 frames/s on the sample) and
+        changed no estimate by more than 0.01 degree on the sample and seed 11 (the centre
+        point's spread is simply not subtracted, a slightly more cautious covariance).
     blas_threads : int
         BLAS threads while tracking (scoped with threadpoolctl, restored afterwards). The
         filter's matrices are about 100 x 100, too small for threads to pay: on a shared
@@ -149,7 +154,7 @@ class TrackerConfig:
     outlier_gate: float = 1e-6
     divergence_probability: float = 0.9999
     sigma_alpha: float = 0.3
-    sigma_beta: float = 2.0
+    sigma_beta: float = 9.3
     sigma_kappa: float = 0.0
     blas_threads: int = 1
     enforce_limits: bool = True
