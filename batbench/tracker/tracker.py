@@ -477,10 +477,14 @@ class Tracker:
         """Unscented mean ``(C, M, 2)`` and covariance ``(C, M, 2, 2)`` of the markers (px)."""
         sp = self.scheme.sigma_points(prior)
         uv = self._h.pixels(sp.points)                                # (k, C, M, 2)
-        mean = np.einsum("k,kcmd->cmd", sp.weights.mean, uv)
-        dev = uv - mean
-        cov = np.einsum("k,kcmd,kcme->cmde", sp.weights.covariance, dev, dev)
-        return mean, cov
+        k = uv.shape[0]
+        flat = uv.reshape(k, -1)
+        mean = (sp.weights.mean @ flat).reshape(uv.shape[1:])
+        du, dv = np.moveaxis((flat - mean.reshape(-1)).reshape(uv.shape), -1, 0)
+        wc = sp.weights.covariance
+        uu, uv_, vv = (wc @ (a * b).reshape(k, -1) for a, b in ((du, du), (du, dv), (dv, dv)))
+        cov = np.stack([np.stack([uu, uv_], -1), np.stack([uv_, vv], -1)], -2)
+        return mean, cov.reshape(*uv.shape[1:], 2)
 
     def measure(self):
         """Collect the measurements of the predicted frame (marker mode: its observations).

@@ -15,6 +15,14 @@ __all__ = ["occluded_by_mesh", "marker_visibility"]
 _EPS_PARALLEL = 1e-15
 
 
+def _cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
 def occluded_by_mesh(vertices, triangles, marker_xyz, camera_centers, *, marker_vertex=None,
                      margin=1e-6):
     """Whether the segment from each camera centre to each marker crosses the mesh.
@@ -43,20 +51,23 @@ def occluded_by_mesh(vertices, triangles, marker_xyz, camera_centers, *, marker_
     marker_xyz = np.asarray(marker_xyz, dtype=float)
     centers = np.asarray(camera_centers, dtype=float)
     tri = np.asarray(triangles, dtype=int)
-    v0 = vertices[..., tri[:, 0], :][..., None, None, :, :]     # (..., 1, 1, T, 3)
-    e1 = vertices[..., tri[:, 1], :][..., None, None, :, :] - v0
-    e2 = vertices[..., tri[:, 2], :][..., None, None, :, :] - v0
-    origin = centers[:, None, None, :]                          # (C, 1, 1, 3)
-    direction = (marker_xyz[..., None, :, None, :] - origin)    # (..., C, M, 1, 3)
-    pvec = np.cross(direction, e2)                              # (..., C, M, T, 3)
-    det = np.einsum("...k,...k->...", e1, pvec)
+    # components as separate arrays (x, y, z): explicit cross and dot products are several
+    # times faster than np.cross/einsum on these small trailing axes
+    v0 = [vertices[..., tri[:, 0], k][..., None, None, :] for k in range(3)]   # (..., 1, 1, T)
+    e1 = [vertices[..., tri[:, 1], k][..., None, None, :] - v0[k] for k in range(3)]
+    e2 = [vertices[..., tri[:, 2], k][..., None, None, :] - v0[k] for k in range(3)]
+    o = [centers[:, k][:, None, None] for k in range(3)]                       # (C, 1, 1)
+    d = [(marker_xyz[..., None, :, k] - centers[:, k][:, None])[..., None]       # (..., C, M, 1)
+         for k in range(3)]
+    p = _cross(d, e2)                                                          # (..., C, M, T)
+    det = _dot(e1, p)
     ok = np.abs(det) > _EPS_PARALLEL
     inv_det = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    tvec = origin - v0
-    u = np.einsum("...k,...k->...", tvec, pvec) * inv_det
-    qvec = np.cross(tvec, e1)
-    v = np.einsum("...k,...k->...", direction, qvec) * inv_det
-    t = np.einsum("...k,...k->...", e2, qvec) * inv_det
+    tv = [o[k] - v0[k] for k in range(3)]                                      # (..., C, 1, T)
+    u = _dot(tv, p) * inv_det
+    qv = _cross(tv, e1)
+    v = _dot(d, qv) * inv_det
+    t = _dot(e2, qv) * inv_det
     hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < 1 - margin)
     if marker_vertex is not None:
         mv = np.asarray(marker_vertex, dtype=int)
