@@ -313,6 +313,17 @@ def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Pro
 # --------------------------------------------------------------------------------------------
 
 
+def _prepare_predict(prior, transition, chol_process_noise, augmented_noise_chol, scheme, *,
+                     step):
+    """What both predictions start from: propagated sigma points, noise factor, weights."""
+    propagation = _propagate(prior, transition, augmented_noise_chol, scheme, step=step)
+    noise = None if chol_process_noise is None else _noise_factor(
+        chol_process_noise, prior.n_state, name="chol_process_noise"
+    )
+    weights = propagation.sigma.weights.covariance
+    return propagation, noise, weights, _weight_split(weights)
+
+
 def predict(
     prior: Gaussian,
     transition: Transition,
@@ -361,13 +372,8 @@ def predict(
     """
     prior = _single(prior, "prior")
     step = "predict"
-    propagation = _propagate(prior, transition, augmented_noise_chol, scheme, step=step)
-    n_x = prior.n_state
-    noise = None if chol_process_noise is None else _noise_factor(
-        chol_process_noise, n_x, name="chol_process_noise"
-    )
-    weights = propagation.sigma.weights.covariance
-    positive, negative, all_positive = _weight_split(weights)
+    propagation, noise, weights, (positive, negative, all_positive) = _prepare_predict(
+        prior, transition, chol_process_noise, augmented_noise_chol, scheme, step=step)
     rows = _weighted_rows(propagation.deviations, weights, positive, all_positive)
     factor = lower_factor_from_rows(
         rows, lower_block=noise, step=f"{step}: factor of the predicted covariance",
@@ -410,13 +416,8 @@ def predict_with_record(
     """
     prior = _single(prior, "prior")
     step = "predict (smoother record)"
-    propagation = _propagate(prior, transition, augmented_noise_chol, scheme, step=step)
-    n_x = prior.n_state
-    noise = None if chol_process_noise is None else _noise_factor(
-        chol_process_noise, n_x, name="chol_process_noise"
-    )
-    weights = propagation.sigma.weights.covariance
-    positive, negative, all_positive = _weight_split(weights)
+    propagation, noise, weights, (positive, negative, all_positive) = _prepare_predict(
+        prior, transition, chol_process_noise, augmented_noise_chol, scheme, step=step)
     state_deviations = propagation.state_deviations
     chol_pred, cross, chol_backward = joint_factor_from_rows(
         _weighted_rows(propagation.deviations, weights, positive, all_positive),
