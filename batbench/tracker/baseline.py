@@ -17,7 +17,7 @@ from tqdm.auto import tqdm
 
 from batbench.cameras import dlt_triangulate, triangulate
 from batbench.errors import InputError
-from batbench.tracker.initialize import _fd_jacobian, _params_to_q, kabsch
+from batbench.tracker.initialize import _fd_jacobian, _params_to_q, body_pose_from_points
 
 __all__ = ["BaselineResult", "triangulate_markers", "triangulation_baseline", "fit_pose_to_points"]
 
@@ -123,22 +123,6 @@ def fit_pose_to_points(model, xyz, *, q_start, scale=1.0, prior_q=None, prior_st
     return q, float(sol.x[-1]) if fit_scale else float(scale)
 
 
-def _body_pose_from_points(model, xyz, scale):
-    names = model.marker_names
-    rigid = [names.index(n) for n in ("body_front", "body_rear", "left_shoulder",
-                                      "right_shoulder") if n in names]
-    ok = [i for i in rigid if np.isfinite(xyz[i]).all()]
-    if len(ok) < 3:
-        return None
-    from batbench.model.rotations import matrix_to_quat
-
-    q = model.neutral()
-    ref = model.marker_positions(q, scale=scale)
-    R, t = kabsch(ref[ok], xyz[ok])
-    q[:3], q[3:7] = t, matrix_to_quat(R)
-    return q
-
-
 def triangulation_baseline(model, rig, uv, *, dlt_coefficients=None, progress=True):
     """Triangulate each frame and fit the model frame by frame.
 
@@ -166,14 +150,16 @@ def triangulation_baseline(model, rig, uv, *, dlt_coefficients=None, progress=Tr
     # the size factor comes from the first frame with every marker, else the best frame
     first = int(np.argmax(complete)) if complete.any() else int(
         np.argmax(np.isfinite(xyz).all(-1).sum(-1)))
-    q0 = _body_pose_from_points(model, xyz[first], 1.0)
+    q0 = body_pose_from_points(model, xyz[first])
     scale = 1.0
     if q0 is not None:
         q0, scale = fit_pose_to_points(model, xyz[first], q_start=q0, prior_std=1.0,
                                        fit_scale=True)
     previous = None
     for f in tqdm(range(n_frame), disable=not progress, desc="baseline", unit="frame"):
-        start = previous if previous is not None else _body_pose_from_points(model, xyz[f], scale)
+        start = previous
+        if start is None:
+            start = body_pose_from_points(model, xyz[f], scale=scale)
         if start is None:
             continue
         if previous is None and f == first and q0 is not None:

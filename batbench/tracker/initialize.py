@@ -32,7 +32,7 @@ from batbench.errors import InputError, NumericalError
 from batbench.model.rotations import matrix_to_quat, quat_multiply, rotvec_to_quat
 
 __all__ = ["InitialFit", "InitializationError", "fit_initial_pose", "check_clicks",
-           "kabsch"]
+           "kabsch", "body_pose_from_points", "RIGID_BODY_MARKERS"]
 
 
 class InitializationError(InputError):
@@ -84,6 +84,36 @@ def kabsch(source, target):
     d = np.sign(np.linalg.det(vt.T @ u.T))
     R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
     return R, ct - R @ cs
+
+
+RIGID_BODY_MARKERS = ("body_front", "body_rear", "left_shoulder", "right_shoulder")
+
+
+def body_pose_from_points(model, xyz, *, scale=1.0):
+    """Neutral pose whose body-rigid markers best fit 3D points (Kabsch), or None.
+
+    Parameters
+    ----------
+    model : ArticulatedModel
+    xyz : (n_marker, 3) array_like
+        Marker positions, metres, NaN where unknown.
+    scale : float
+        Size factor of the animal.
+
+    Returns
+    -------
+    (n_q,) ndarray or None
+        None when fewer than three of :data:`RIGID_BODY_MARKERS` are known.
+    """
+    names = model.marker_names
+    ok = [names.index(n) for n in RIGID_BODY_MARKERS
+          if n in names and np.isfinite(xyz[names.index(n)]).all()]
+    if len(ok) < 3:
+        return None
+    q = model.neutral()
+    R, t = kabsch(model.marker_positions(q, scale=scale)[ok], np.asarray(xyz)[ok])
+    q[:3], q[3:7] = t, matrix_to_quat(R)
+    return q
 
 
 def check_clicks(rig, uv, sigma, marker_names, *, max_epipolar_sigma=8.0):
@@ -146,8 +176,8 @@ def check_clicks(rig, uv, sigma, marker_names, *, max_epipolar_sigma=8.0):
     return distance
 
 
-def _whitened_projection(model, rig, q, scale):
-    """Projections ``(..., n_camera * n_marker * 2)`` of poses ``(..., n_q)`` and scales."""
+def _project_markers(model, rig, q, scale):
+    """Pixels ``(..., n_camera, n_marker, 2)`` of the markers of poses ``(..., n_q)``."""
     xyz = model.marker_positions(q, scale=scale)
     return rig.project(xyz)
 
@@ -213,23 +243,15 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
 
     # ---- starting pose: body by Kabsch on the body-rigid markers, joints neutral
     if q_guess is None:
-        rigid = [names.index(n) for n in ("body_front", "body_rear", "left_shoulder",
-                                          "right_shoulder") if n in names]
-        ok = [i for i in rigid if views[i] >= 2]
-        if len(ok) < 3:
+        q0 = body_pose_from_points(model, xyz_tri)
+        if q0 is None:
+            rigid = [names.index(n) for n in RIGID_BODY_MARKERS if n in names]
             missing = [names[i] for i in rigid if views[i] < 2]
             raise InitializationError(
                 "too few markers to initialise the body pose: at least three of body_front, "
                 "body_rear, left_shoulder, right_shoulder must be clicked in two or more cameras; "
                 f"missing: {', '.join(missing)} (views: "
                 + ", ".join(f"{names[i]}={views[i]}" for i in rigid) + ")")
-        neutral = model.neutral()
-        body_pts, _ = model.points_body(neutral)
-        ref = model.marker_positions(neutral)                         # neutral at origin
-        R, t = kabsch(ref[ok], xyz_tri[ok])
-        q0 = neutral.copy()
-        q0[:3] = t
-        q0[3:7] = matrix_to_quat(R)
     else:
         q0 = model.normalize(np.asarray(q_guess, dtype=float))
 
@@ -256,7 +278,7 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
 
     def residual_2d(p):
         q, s = unpack(p)
-        proj = _whitened_projection(model, rig, q, s)[..., clicked, :]
+        proj = _project_markers(model, rig, q, s)[..., clicked, :]
         r = ((proj - uv[clicked]) * w[:, None]).reshape(*p.shape[:-1], -1)
         prior = [p[..., 6:6 + n_joint] / prior_std]
         if estimate_scale:
@@ -281,7 +303,7 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     pose = np.append(q_star, s_star)                                  # [q, scale]
 
     def proj_pose(z):                                                 # (k, n_q + 1) -> (k, m)
-        return _whitened_projection(model, rig, z[..., :n_q], z[..., n_q])[..., clicked, :] \
+        return _project_markers(model, rig, z[..., :n_q], z[..., n_q])[..., clicked, :] \
             .reshape(z.shape[0], -1)
 
     J = _fd_jacobian(proj_pose, pose, np.full(pose.size, 1e-7))      # d(px)/d[q, s]
@@ -316,10 +338,6 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     cov_clicks = (A[:, :n_click] / W[:n_click]) @ A[:, :n_click].T
 
     # ---- which DOFs the clicks alone do not determine
-    data_info = (J.T / x_sigma**2) @ J
-    joint_var_data = np.full(n_joint, np.inf)
-    diag = np.diag(data_info)[7:n_q]
-    joint_var_data[diag > 0] = 1.0 / diag[diag > 0]
     # a DOF is unobserved when the clicks leave it nearly as uncertain as the prior (they add
     # less than a fifth of its information); weakly determined ones are only reported
     post_std = np.sqrt(np.maximum(np.diag(cov)[7:n_q], 0))
