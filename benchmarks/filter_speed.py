@@ -7,6 +7,13 @@ state (a translation plus sinusoids of linear mixes of the joint coordinates), s
 default). Both filters run the same model functions on the same measurements from the same
 prior, with the same sigma points (``MerweScaledSigmaPoints(alpha=1, beta=2, kappa=0)``).
 
+The measurement reads the positions ``q`` only, not the rates, as in every tracker with a
+constant-velocity model (the bat tracker's included). Ours is told so (``n_measured_states``):
+it then evaluates the measurement on ``2 n_q + 1`` of the 213 sigma points and its update works
+in that smaller space, with the same result. That is the headline (``median_ms``,
+``speedup_vs_filterpy``); the same filter without the declaration is timed too
+(``dense_median_ms``, ``dense_speedup_vs_filterpy``). All three alternate step by step.
+
 Usage::
 
     python benchmarks/filter_speed.py                 # bat size, human-readable
@@ -14,7 +21,8 @@ Usage::
 
 The JSON object has ``median_ms`` (ours, per predict + update step), ``filterpy_median_ms``,
 ``speedup_vs_filterpy`` and ``max_rel_diff_vs_filterpy`` (max over steps of
-``max|ours - filterpy| / max|filterpy|`` for means and covariances after each update).
+``max|ours - filterpy| / max|filterpy|`` for means and covariances after each update), and
+the ``dense_*`` figures of ours without ``n_measured_states``.
 
 ``--blas-threads`` (default 1) sets the BLAS thread count for both filters before NumPy is
 imported: at these sizes threads cost more than they give, the more so on a shared machine.
@@ -172,29 +180,38 @@ def main() -> int:
     reference.P = initial.covariance
     reference.Q = np.diag(process_std**2)
     reference.R = np.diag(pixel_std**2)
-    # The two filters alternate step by step, so both see the same load on a shared machine.
-    our_times, our_cpu, reference_times, reference_cpu = [], [], [], []
-    max_rel_diff = 0.0
-    estimate = initial
+    # The filters alternate step by step, so all see the same load on a shared machine.
+    times = {name: ([], []) for name in ("ours", "dense", "filterpy")}  # wall, CPU
+    max_rel_diff = {"ours": 0.0, "dense": 0.0}
+    estimates = {"ours": initial, "dense": initial}
+    measured = {"ours": model.n_q, "dense": None}  # the measurement reads q, not the rates
+
+    def timed(name, step):
+        start, start_cpu = time.perf_counter(), time.process_time()
+        step()
+        times[name][0].append(time.perf_counter() - start)
+        times[name][1].append(time.process_time() - start_cpu)
+
     for z in measurements:
-        start, start_cpu = time.perf_counter(), time.process_time()
-        predicted = predict(estimate, model.transition, chol_process_noise, scheme=scheme)
-        estimate = update(predicted, z, model.measure, pixel_std, scheme=scheme).posterior
-        our_times.append(time.perf_counter() - start)
-        our_cpu.append(time.process_time() - start_cpu)
-        start, start_cpu = time.perf_counter(), time.process_time()
-        reference.predict()
-        reference.update(z)
-        reference_times.append(time.perf_counter() - start)
-        reference_cpu.append(time.process_time() - start_cpu)
-        for a, b in ((estimate.mean, reference.x), (estimate.covariance, reference.P)):
-            max_rel_diff = max(max_rel_diff, float(np.max(np.abs(a - b)) / np.max(np.abs(b))))
+        for name in ("ours", "dense"):
+            def ours_step(name=name, z=z):
+                predicted = predict(estimates[name], model.transition, chol_process_noise,
+                                    scheme=scheme)
+                estimates[name] = update(predicted, z, model.measure, pixel_std, scheme=scheme,
+                                         n_measured_states=measured[name]).posterior
+            timed(name, ours_step)
+        timed("filterpy", lambda z=z: (reference.predict(), reference.update(z)))
+        for name, estimate in estimates.items():
+            for a, b in ((estimate.mean, reference.x), (estimate.covariance, reference.P)):
+                max_rel_diff[name] = max(max_rel_diff[name],
+                                         float(np.max(np.abs(a - b)) / np.max(np.abs(b))))
 
     def median_ms(samples):
         return 1e3 * statistics.median(samples[ARGS.warmup :])
 
-    ours_ms, reference_ms = median_ms(our_times), median_ms(reference_times)
-    ours_cpu_ms, reference_cpu_ms = median_ms(our_cpu), median_ms(reference_cpu)
+    ours_ms, reference_ms = median_ms(times["ours"][0]), median_ms(times["filterpy"][0])
+    ours_cpu_ms, reference_cpu_ms = median_ms(times["ours"][1]), median_ms(times["filterpy"][1])
+    dense_ms, dense_cpu_ms = median_ms(times["dense"][0]), median_ms(times["dense"][1])
     summary = {
         "n_x": n_x,
         "n_z": n_z,
@@ -204,7 +221,11 @@ def main() -> int:
         "median_ms": round(ours_ms, 4),
         "filterpy_median_ms": round(reference_ms, 4),
         "speedup_vs_filterpy": round(reference_ms / ours_ms, 2),
-        "max_rel_diff_vs_filterpy": max_rel_diff,
+        "max_rel_diff_vs_filterpy": max_rel_diff["ours"],
+        "n_measured_states": model.n_q,
+        "dense_median_ms": round(dense_ms, 4),
+        "dense_speedup_vs_filterpy": round(reference_ms / dense_ms, 2),
+        "dense_max_rel_diff_vs_filterpy": max_rel_diff["dense"],
         # process CPU time: the same ratio without the waits of a shared machine
         "median_cpu_ms": round(ours_cpu_ms, 4),
         "filterpy_median_cpu_ms": round(reference_cpu_ms, 4),
@@ -212,10 +233,15 @@ def main() -> int:
     }
     print(f"square-root UKF predict+update, n_x={n_x}, n_z={n_z}, {2 * n_x + 1} sigma points, "
           f"{ARGS.repeats} steps, BLAS threads {ARGS.blas_threads or 'default'}")
-    print(f"  batbench  median {ours_ms:8.3f} ms/step  (CPU {ours_cpu_ms:.3f} ms)")
-    print(f"  filterpy  median {reference_ms:8.3f} ms/step  (CPU {reference_cpu_ms:.3f} ms)   "
-          f"speedup {reference_ms / ours_ms:.1f}x (CPU {reference_cpu_ms / ours_cpu_ms:.1f}x)")
-    print(f"  max relative difference of the estimates: {max_rel_diff:.2e}")
+    print(f"  filterpy           median {reference_ms:8.3f} ms/step  (CPU "
+          f"{reference_cpu_ms:.3f} ms)")
+    for label, wall, cpu, name in (
+            ("batbench (q only) ", ours_ms, ours_cpu_ms, "ours"),
+            ("batbench (dense)  ", dense_ms, dense_cpu_ms, "dense")):
+        print(f"  {label} median {wall:8.3f} ms/step  (CPU {cpu:.3f} ms)   speedup "
+              f"{reference_ms / wall:.1f}x (CPU {reference_cpu_ms / cpu:.1f}x), max relative "
+              f"difference {max_rel_diff[name]:.1e}")
+    print(f"  (q only: the measurement reads the first {model.n_q} of {n_x} state entries)")
     if ARGS.json:
         print(json.dumps(summary))
     return 0

@@ -222,6 +222,52 @@ def test_filter_equals_exact_kalman_filter_with_missing_rows(scheme, noise_form)
     assert np.all(np.isnan(result.innovation[~np.isfinite(p["z"])]))
 
 
+@pytest.mark.parametrize("noise_scale", [1.0, 1e-4], ids=["low-information", "high-information"])
+def test_information_update_takes_the_accurate_route(noise_scale, monkeypatch):
+    """The information form factors by Cholesky when it is well conditioned, else by QR.
+
+    Precise measurements (``noise_scale`` 1e-4: information trace ~1e8) take the QR, the
+    default noise the Cholesky; each route is also forced. The automatic route must equal
+    the exact Kalman filter where it is taken; forced on the precise problem the Cholesky loses
+    digits (which is why it is not taken there).
+    """
+    from batbench.filtering import ukf as ukf_module
+
+    p = linear_problem(21, n=6, n_z=5)
+    noise_std = noise_scale * np.array([0.3, 0.5, 0.7, 0.4, 0.6])
+    reference = kalman_filter(p["initial"].mean, p["initial"].covariance, p["F"],
+                              p["chol_Q"] @ p["chol_Q"].T, p["H"], np.diag(noise_std**2),
+                              p["z"])
+    ukf = SquareRootUKF(lambda x: x @ p["F"].T, lambda x: x @ p["H"].T, p["chol_Q"],
+                        measurement_noise=noise_std)
+    calls = {"cholesky": 0, "qr": 0}
+    for name, key in (("_information_by_cholesky", "cholesky"), ("_information_by_qr", "qr")):
+        kernel = getattr(ukf_module, name)
+
+        def counted(*args, _kernel=kernel, _key=key, **kwargs):
+            calls[_key] += 1
+            return _kernel(*args, **kwargs)
+
+        monkeypatch.setattr(ukf_module, name, counted)
+    errors = {}
+    for route, limit in (("automatic", ukf_module._CHOLESKY_INFORMATION_LIMIT),
+                         ("qr", -np.inf), ("cholesky", np.inf)):
+        monkeypatch.setattr(ukf_module, "_CHOLESKY_INFORMATION_LIMIT", limit)
+        before = dict(calls)
+        result = ukf.filter(p["initial"], p["z"])
+        errors[route] = max(relative_error(result.posteriors.covariance, reference.post_covs),
+                            relative_error(result.posteriors.mean, reference.post_means))
+        taken = {key: calls[key] - before[key] for key in calls}
+        expected = {"automatic": "cholesky" if noise_scale == 1.0 else "qr"}.get(route, route)
+        assert taken[expected] > 0 and taken[expected] == sum(taken.values())
+        if route == "automatic":
+            assert_equals_kalman(result, reference, rtol=1e-9)
+    if noise_scale == 1.0:  # well conditioned: both routes are exact
+        assert max(errors.values()) < 1e-9
+    else:  # why the limit: a Cholesky of information with trace ~1e8 loses ~1e-8
+        assert errors["qr"] < 1e-9 < errors["cholesky"]
+
+
 @pytest.mark.parametrize("alpha", [1.0, 0.5], ids=["information-form", "array-form"])
 def test_innovation_factor_equals_dense_innovation_covariance(alpha):
     p = linear_problem(12, missing=0.0)
@@ -372,16 +418,31 @@ def run_filterpy(scheme, chol_Q, noise_std, measurements, initial):
 @pytest.mark.parametrize(
     "scheme",
     [ScaledUnscentedTransform(), ScaledUnscentedTransform(alpha=0.5),
-     ScaledUnscentedTransform(alpha=0.5, kappa=0.5)],
-    ids=["default", "negative-covariance-W0", "negative-mean-W0"],
+     ScaledUnscentedTransform(alpha=0.5, kappa=0.5), ScaledUnscentedTransform(alpha=0.3, beta=0)],
+    ids=["default", "negative-covariance-W0", "negative-mean-W0", "strongly-negative-W0"],
 )
-def test_nonlinear_filter_equals_filterpy(scheme):
+@pytest.mark.parametrize("n_measured_states", [None, 2, 3], ids=["all", "positions", "three"])
+def test_nonlinear_filter_equals_filterpy(scheme, n_measured_states, monkeypatch):
     """Default weights take the information-form update, a negative covariance weight the
-    array form with a downdate; both must equal filterpy's dense UKF."""
+    array form with a downdate; both must equal filterpy's dense UKF. The range-bearing
+    measurement reads the positions only, so ``n_measured_states`` 2 (or 3) must change
+    nothing; folding points into the centre can make its weight positive (information form);
+    the strongly negative one stays negative (array form, on the unfolded points)."""
+    from batbench.filtering import ukf as ukf_module
+
+    unfolded = []
+    original = ukf_module._unfolded
+    monkeypatch.setattr(ukf_module, "_unfolded",
+                        lambda *args: unfolded.append(1) or original(*args))
     chol_Q, noise_std, measurements, initial = nonlinear_problem(6)
     ukf = SquareRootUKF(drag_transition, range_bearing, chol_Q, measurement_noise=noise_std,
-                        scheme=scheme)
+                        scheme=scheme, n_measured_states=n_measured_states)
     result = ukf.filter(initial, measurements)
+    weights = scheme.weights(4).covariance
+    if n_measured_states is None:
+        assert not unfolded
+    else:  # the folded centre weight decides the form
+        assert bool(unfolded) == (weights[0] + 2 * (4 - n_measured_states) * weights[1] < 0)
     priors, posteriors = run_filterpy(scheme, chol_Q, noise_std, measurements, initial)
     for t in range(len(measurements)):
         assert relative_error(result.priors.mean[t], priors[t][0]) < 1e-8
@@ -549,6 +610,9 @@ def test_bad_shapes_and_values_give_clear_errors():
         predict(prior, lambda x: np.where(x > 0.5, np.nan, x), None)
     with pytest.raises(InputError, match="no measurement noise"):
         SquareRootUKF(lambda x: x, lambda x: x).update(prior, np.zeros(2))
+    for bad in (0, 3, 1.5, True):
+        with pytest.raises(InputError, match="n_measured_states must be an integer from 1 to"):
+            update(prior, np.zeros(2), lambda x: x, [1.0, 1.0], n_measured_states=bad)
     with pytest.raises(InputError, match="measurements must have shape"):
         SquareRootUKF(lambda x: x, lambda x: x, measurement_noise=[1.0, 1.0]).filter(
             prior, np.zeros(2))
@@ -640,4 +704,6 @@ def test_benchmark_runs_small_and_estimates_agree_with_filterpy():
     summary = json.loads(completed.stdout.strip().splitlines()[-1])
     assert {"speedup_vs_filterpy", "median_ms", "max_rel_diff_vs_filterpy"} <= set(summary)
     assert summary["max_rel_diff_vs_filterpy"] < 1e-8
-    assert summary["median_ms"] > 0
+    assert summary["dense_max_rel_diff_vs_filterpy"] < 1e-8
+    assert summary["n_measured_states"] == 3 + 5
+    assert summary["median_ms"] > 0 and summary["dense_median_ms"] > 0

@@ -141,11 +141,12 @@ class ScaledUnscentedTransform:
                 f"{gaussian.batch_shape}."
             )
         n_state = gaussian.n_state
-        offsets = self.spread(n_state) * gaussian.chol_cov.T  # row j = c * L[:, j]
         points = np.empty((2 * n_state + 1, n_state))
         points[0] = gaussian.mean
-        np.add(gaussian.mean, offsets, out=points[1 : n_state + 1])
-        np.subtract(gaussian.mean, offsets, out=points[n_state + 1 :])
+        plus, minus = points[1 : n_state + 1], points[n_state + 1 :]
+        np.multiply(gaussian.chol_cov.T, self.spread(n_state), out=plus)  # row j = c L[:, j]
+        np.subtract(gaussian.mean, plus, out=minus)
+        plus += gaussian.mean
         return SigmaPoints(points, self.weights(n_state))
 
 

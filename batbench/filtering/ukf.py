@@ -10,7 +10,8 @@ The update has two exact forms, chosen automatically:
 
 - *information form* (the scaled unscented transform with ``covariance[0] >= 0``, e.g. the
   default, and non-zero measurement noise): one QR of ``[I; R^-1/2 A]`` in the ``2n + 1``
-  sigma-point coordinates (:func:`_information_update`). Its cost grows as ``n_z (2n + 1)^2``
+  sigma-point coordinates, or the Cholesky factor of ``I + A^T R^-1 A`` when that is provably
+  well conditioned (:func:`_information_update`). Its cost grows as ``n_z (2n + 1)^2``
   and it needs no ``n_z x n_z`` factor; the innovation factor is computed on demand.
 - *array form* (any other scheme or weights): one QR of the joint pre-array of measurement and
   state, ``O((2n + 1)(n_z + n)^2)``, then the downdates of negative weights.
@@ -29,7 +30,7 @@ from dataclasses import dataclass, field
 from functools import cached_property, partial
 
 import numpy as np
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 from batbench.errors import FactorizationError, InputError, NumericalError
 from batbench.filtering.gaussian import Gaussian
@@ -44,6 +45,7 @@ from batbench.filtering.sigma_points import (
     ScaledUnscentedTransform,
     SigmaPoints,
     SigmaPointScheme,
+    SigmaWeights,
 )
 from batbench.filtering.smoother import smooth
 
@@ -60,6 +62,9 @@ __all__ = [
 
 DEFAULT_SCHEME = ScaledUnscentedTransform()
 _INFORMATION_BLOCK = 16  # dtpqrt block size of the information-form update (fastest)
+# Largest trace of the information matrix (so condition number) factored by Cholesky, not QR:
+# N eps 1e4 ~ 5e-10 relative error at N = 213.
+_CHOLESKY_INFORMATION_LIMIT = 1e4
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 Transition = Callable[[np.ndarray], np.ndarray]
@@ -471,6 +476,7 @@ def update(
     scheme=DEFAULT_SCHEME,
     mask=None,
     constraint: Constraint | None = None,
+    n_measured_states: int | None = None,
 ) -> UpdateResult:
     """Measurement update (paper §3.7) with missing rows dropped and a constraint projection.
 
@@ -492,6 +498,14 @@ def update(
     constraint : callable, optional
         ``Gaussian -> Gaussian`` projection applied to the posterior (e.g.
         :class:`UnitNormConstraint` for a quaternion; Julier & LaViola 2007).
+    n_measured_states : int, optional
+        The measurement function reads only the first ``n_measured_states`` state entries
+        (e.g. positions, not rates); default all. With the scaled unscented transform it is
+        then evaluated on ``2 n_measured_states + 1`` points only, and the update is the same:
+        the points along the prior factor's later columns differ from the mean only in the
+        entries it does not read (the factor is lower triangular), so they all give the
+        mean's measurement and are folded into the centre weight. A function that does read a
+        later entry gets a wrong update, unnoticed: declare only what holds.
 
     Returns
     -------
@@ -500,7 +514,8 @@ def update(
     Notes
     -----
     Both forms (module docstring) equal the dense UKF update ``K = P_xz P_zz^-1``,
-    ``m + K nu``, ``P - K P_zz K^T`` (filterpy's) to rounding; the tests check both against it.
+    ``m + K nu``, ``P - K P_zz K^T`` (filterpy's) to rounding; the tests check both against it,
+    with and without ``n_measured_states``.
 
     Raises
     ------
@@ -526,7 +541,10 @@ def update(
     n_z = measurement.shape[0]
     mask = _resolve_mask(measurement, mask)
     noise = _checked_noise(measurement_noise, n_z, name="measurement_noise")
-    sigma = scheme.sigma_points(prior)
+    n_leading = _checked_measured_states(n_measured_states, prior.n_state)
+    reduced = n_leading < prior.n_state and type(scheme) is ScaledUnscentedTransform
+    sigma = _leading_sigma_points(scheme, prior, n_leading) if reduced else scheme.sigma_points(
+        prior)
     predicted_rows = _evaluate(
         measurement_function, sigma.points, n_z, what="measurement function", step=step
     )
@@ -565,6 +583,8 @@ def update(
         kernel = _information_update
     else:
         kernel = _array_update
+        if reduced:  # the array form needs every point: the folded ones give the centre's rows
+            sigma, rows_used = _unfolded(scheme, prior, n_leading, rows_used)
     mean, chol_posterior, log_likelihood, nis, innovation_factor = kernel(
         prior, sigma, rows_used, predicted_used, innovation, noise_used, step=step
     )
@@ -573,6 +593,52 @@ def update(
         posterior, innovation, log_likelihood, nis, mask, predicted_measurement,
         _innovation_factor=innovation_factor,
     )
+
+
+def _checked_measured_states(n_measured_states, n_state: int) -> int:
+    if n_measured_states is None:
+        return n_state
+    if (isinstance(n_measured_states, bool)
+            or not isinstance(n_measured_states, int | np.integer)
+            or not 1 <= n_measured_states <= n_state):
+        raise InputError(
+            f"n_measured_states must be an integer from 1 to the state size {n_state} (the "
+            f"measurement reads x[:n_measured_states]); got {n_measured_states!r}."
+        )
+    return int(n_measured_states)
+
+
+def _leading_sigma_points(scheme: ScaledUnscentedTransform, prior: Gaussian, n_leading: int):
+    """The ``2 k + 1`` points ``m``, ``m +- c S[:, j]`` (``j < k``) with the folded weights.
+
+    The other ``2 (n - k)`` points agree with ``m`` on the first ``k`` entries, so a function of
+    those alone maps them to the centre's value: their weights join the centre's.
+    """
+    n_state = prior.n_state
+    full = scheme.weights(n_state)
+    spread = scheme.spread(n_state)
+    points = np.empty((2 * n_leading + 1, n_state))
+    points[0] = prior.mean
+    plus, minus = points[1 : n_leading + 1], points[n_leading + 1 :]
+    np.multiply(prior.chol_cov[:, :n_leading].T, spread, out=plus)
+    np.subtract(prior.mean, plus, out=minus)
+    plus += prior.mean
+    folded = 2 * (n_state - n_leading)
+    weights = []
+    for full_weights in (full.mean, full.covariance):
+        reduced = np.full(2 * n_leading + 1, full_weights[1])
+        reduced[0] = full_weights[0] + folded * full_weights[1]
+        weights.append(reduced)
+    return SigmaPoints(points, SigmaWeights(*weights))
+
+
+def _unfolded(scheme, prior, n_leading, rows_used):
+    """All ``2 n + 1`` sigma points and measurement rows from the ``2 k + 1`` evaluated ones."""
+    n_state = prior.n_state
+    centre = np.broadcast_to(rows_used[0], (n_state - n_leading, rows_used.shape[1]))
+    rows = np.concatenate([rows_used[: n_leading + 1], centre, rows_used[n_leading + 1 :],
+                           centre])
+    return scheme.sigma_points(prior), rows
 
 
 def _array_update(prior, sigma, rows_used, predicted_used, innovation, noise_used, *, step):
@@ -625,6 +691,8 @@ def _information_update(prior, sigma, rows_used, predicted_used, innovation, noi
     """Update of the symmetric unscented transform with non-negative weights, information form.
 
     The sigma points ``m`` and ``m +- c S[:, j]`` with weights ``w0 >= 0`` and ``w = 1/(2c^2)``
+    (``j`` up to ``n``, or up to ``k`` with the folded centre weight of
+    :func:`_leading_sigma_points`, when ``x - m = S_1 u_a`` on the first ``k`` columns)
     define a linear-Gaussian model in ``N = 2n + 1`` standard normal coordinates ``u``:
     ``x - m = S u_a`` and ``z - z_mean = A u + v`` with ``A = [E, e0, H]``,
     ``H = sqrt(w/2) (Z+ - Z-)``, ``E = sqrt(w/2) (Z+ + Z- - 2 z_mean)``,
@@ -637,17 +705,23 @@ def _information_update(prior, sigma, rows_used, predicted_used, innovation, noi
     squared norm of the rest of that vector and ``log det P_zz = log det R + 2 log det U``.
     Cost ``2 n_z N^2`` instead of ``2 N (n_z + n)^2``; the innovation factor (``n_z x n_z``) is
     left to be computed if asked for.
+
+    When the information ``I + A^T R^-1 A`` is well conditioned (its trace, which bounds its
+    condition number since its eigenvalues are >= 1, is at most
+    ``_CHOLESKY_INFORMATION_LIMIT``), ``U`` is its Cholesky factor instead (``dsyrk`` +
+    ``dpotrf``, ``n_z N^2`` flops at BLAS-3 speed, about half the QR's time), with the same
+    ``U`` up to row signs and an error below 1e-9 relative; otherwise the QR.
     """
-    n_state = prior.n_state
-    n_sigma = 2 * n_state + 1
+    n_pairs = (sigma.points.shape[0] - 1) // 2  # the state size, or the measured leading part
+    n_sigma = 2 * n_pairs + 1
     weights = sigma.weights.covariance
     diagonal_noise = noise_used.ndim == 1  # standard deviations, else a lower factor
     # scale of the pre-array's columns: whitened by the std when the noise is diagonal
     pair_scale = np.sqrt(0.5 * weights[1]) / (noise_used if diagonal_noise else 1.0)
     centre_scale = np.sqrt(weights[0]) / (noise_used if diagonal_noise else 1.0)
-    plus, minus = rows_used[1 : n_state + 1], rows_used[n_state + 1 :]
+    plus, minus = rows_used[1 : n_pairs + 1], rows_used[n_pairs + 1 :]
     rows = np.empty((n_sigma, innovation.size))  # rows.T is the Fortran-ordered pre-array
-    nuisance, centre, state = rows[:n_state], rows[n_state], rows[n_state + 1 :]
+    nuisance, centre, state = rows[:n_pairs], rows[n_pairs], rows[n_pairs + 1 :]
     np.add(plus, minus, out=nuisance)
     nuisance -= 2.0 * predicted_used
     nuisance *= pair_scale
@@ -661,10 +735,53 @@ def _information_update(prior, sigma, rows_used, predicted_used, innovation, noi
         rows = solve_triangular(noise_used, rows, lower=True, transpose=True, right=True)
         whitened_innovation = solve_triangular(noise_used, innovation, lower=True)
         log_det_noise = 2.0 * np.log(np.diagonal(noise_used)).sum()
+    pre_array = rows.T  # (k, N), Fortran-ordered: R^-1/2 A
+    gram = blas.dsyrk(1.0, pre_array, trans=1, lower=0)  # A^T R^-1 A, upper triangle
+    # The information I + A^T R^-1 A has eigenvalues >= 1, so its trace bounds its condition
+    # number; below the limit a Cholesky of it is as accurate as the QR and twice as fast.
+    if n_sigma + np.trace(gram) <= _CHOLESKY_INFORMATION_LIMIT:
+        upper, projected, nis = _information_by_cholesky(gram, pre_array, whitened_innovation,
+                                                         step=step)
+    else:
+        upper, projected, nis = _information_by_qr(pre_array, whitened_innovation, step=step)
+    log_det = log_det_noise + 2.0 * np.log(np.abs(np.diagonal(upper))).sum()
+    log_likelihood = float(-0.5 * (nis + log_det + innovation.size * _LOG_2PI))
+    # Only the state block is needed: with U upper triangular, its trailing coordinates solve
+    # U22 u2 = q2 alone. Below its diagonal are zeros (QR) or ignored garbage (Cholesky).
+    trailing = upper[n_pairs + 1 :, n_pairs + 1 :]
+    state_coordinates = solve_triangular(trailing, projected[n_pairs + 1 :], lower=False)
+    measured_columns = prior.chol_cov[:, :n_pairs]  # S_1: the directions the points probe
+    mean = prior.mean + measured_columns @ state_coordinates[::-1]
+    signs = np.where(np.diagonal(trailing) < 0, -1.0, 1.0)
+    # lower with a positive diagonal; its upper triangle (zeros or garbage) is never read
+    information_factor = (trailing * signs[:, None])[::-1, ::-1]
+    # S+ = [S_1 L^-1, S_2]: lower triangular (S_1 is lower trapezoidal), finite as S is, since
+    # L's singular values are >= 1; the unprobed coordinates keep their identity information
+    solved = solve_triangular(information_factor, measured_columns, lower=True, right=True)
+    if n_pairs == prior.n_state:
+        chol_posterior = solved
+    else:
+        chol_posterior = prior.chol_cov.copy()
+        chol_posterior[:, :n_pairs] = solved
+    check_nonsingular(chol_posterior, step=f"{step}: posterior factor", what="posterior",
+                      diagonal_only=True)
+    innovation_factor = partial(
+        _innovation_factor, rows_used, predicted_used, weights, noise_used, step=step
+    )
+    return mean, chol_posterior, log_likelihood, nis, innovation_factor
+
+
+def _information_by_qr(pre_array, whitened_innovation, *, step):
+    """Upper information factor ``U``, ``Q^T [0; nu]`` (first N) and the NIS, by QR.
+
+    One QR of ``[I_N; pre_array]`` (``dtpqrt``, the identity's zeros skipped): accurate for any
+    conditioning of the information.
+    """
+    n_sigma = pre_array.shape[1]
     identity = np.zeros((n_sigma, n_sigma), order="F")
     identity.ravel(order="K")[:: n_sigma + 1] = 1.0
     upper, reflectors, block_factor, info = lapack.dtpqrt(
-        0, min(_INFORMATION_BLOCK, n_sigma), identity, np.asfortranarray(rows.T),
+        0, min(_INFORMATION_BLOCK, n_sigma), identity, np.asfortranarray(pre_array),
         overwrite_a=1, overwrite_b=1,
     )
     if info == 0:
@@ -673,32 +790,39 @@ def _information_update(prior, sigma, rows_used, predicted_used, innovation, noi
             np.asfortranarray(whitened_innovation[:, None]), side="L", trans="T",
             overwrite_a=1, overwrite_b=1,
         )
-    if info != 0 or not np.all(np.isfinite(upper)):
+    diagonal = np.diagonal(upper)
+    if info != 0 or not np.all(np.isfinite(diagonal)):
         raise FactorizationError(
-            f"{step}: the information QR failed (LAPACK info={info}, finite="
-            f"{bool(np.all(np.isfinite(upper)))}); check the measurement function and noise.",
+            f"{step}: the information QR failed (LAPACK info={info}, finite diagonal="
+            f"{bool(np.all(np.isfinite(diagonal)))}); check the measurement function and noise.",
             step=f"{step}: information factor",
             condition_estimate=float("nan"),
         )
-    nis = float(residual[:, 0] @ residual[:, 0])
-    log_det = log_det_noise + 2.0 * np.log(np.abs(np.diagonal(upper))).sum()
-    log_likelihood = float(-0.5 * (nis + log_det + innovation.size * _LOG_2PI))
-    # Only the state block is needed: with U upper triangular, its trailing coordinates solve
-    # U22 u2 = q2 alone. Below its diagonal dtpqrt left the identity's zeros.
-    trailing = upper[n_state + 1 :, n_state + 1 :]
-    state_coordinates = solve_triangular(trailing, projected[n_state + 1 :, 0], lower=False)
-    mean = prior.mean + prior.chol_cov @ state_coordinates[::-1]
-    signs = np.where(np.diagonal(trailing) < 0, -1.0, 1.0)
-    information_factor = (trailing * signs[:, None])[::-1, ::-1]  # lower, positive diagonal
-    chol_posterior = solve_triangular(
-        information_factor, prior.chol_cov, lower=True, right=True
-    )  # S L^-1, lower triangular; finite as S is, since L's singular values are >= 1
-    check_nonsingular(chol_posterior, step=f"{step}: posterior factor", what="posterior",
-                      diagonal_only=True)
-    innovation_factor = partial(
-        _innovation_factor, rows_used, predicted_used, weights, noise_used, step=step
-    )
-    return mean, chol_posterior, log_likelihood, nis, innovation_factor
+    return upper, projected[:, 0], float(residual[:, 0] @ residual[:, 0])
+
+
+def _information_by_cholesky(gram, pre_array, whitened_innovation, *, step):
+    """:func:`_information_by_qr` by a Cholesky of ``I + gram``, ``gram = pre_array^T pre_array``.
+
+    Used when the information's condition number is below ``_CHOLESKY_INFORMATION_LIMIT``:
+    the relative error of the factor, ``~ N eps cond``, is then below 1e-9, and the NIS
+    ``|nu|^2 - |y|^2`` (Woodbury) loses at most ``cond`` ulps to cancellation. ``gram`` (upper
+    triangle) is overwritten.
+    """
+    n_sigma = gram.shape[0]
+    gram.ravel(order="K")[:: n_sigma + 1] += 1.0
+    upper, info = lapack.dpotrf(gram, lower=0, clean=0, overwrite_a=1)
+    if info != 0 or not np.all(np.isfinite(np.diagonal(upper))):
+        raise FactorizationError(
+            f"{step}: the Cholesky factor of the information failed (LAPACK info={info}); "
+            "check the measurement function and noise for NaN or inf.",
+            step=f"{step}: information factor",
+            condition_estimate=float("nan"),
+        )
+    # U^T y = A^T nu: the QR's Q^T [0; nu] up to row signs
+    projected = blas.dtrsv(upper, whitened_innovation @ pre_array, trans=1, lower=0)
+    nis = float(whitened_innovation @ whitened_innovation - projected @ projected)
+    return upper, projected, nis
 
 
 # --------------------------------------------------------------------------------------------
@@ -810,6 +934,8 @@ class SquareRootUKF:
         Non-additive process noise, see :func:`predict`.
     constraint : callable, optional
         Projection applied after each update (and to smoothed estimates).
+    n_measured_states : int, optional
+        The measurement function reads only ``x[:n_measured_states]``; see :func:`update`.
 
     Examples
     --------
@@ -826,6 +952,7 @@ class SquareRootUKF:
     scheme: SigmaPointScheme = field(default=DEFAULT_SCHEME)
     augmented_noise_chol: np.ndarray | None = None
     constraint: Constraint | None = None
+    n_measured_states: int | None = None
 
     def predict(self, posterior: Gaussian) -> Gaussian:
         """Predicted state at the next step; see :func:`predict`."""
@@ -848,7 +975,7 @@ class SquareRootUKF:
         noise = self._measurement_noise(measurement_noise)
         return update(
             prior, measurement, self.measurement_function, noise, scheme=self.scheme,
-            mask=mask, constraint=self.constraint,
+            mask=mask, constraint=self.constraint, n_measured_states=self.n_measured_states,
         )
 
     def _measurement_noise(self, measurement_noise):
