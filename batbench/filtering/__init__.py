@@ -19,6 +19,7 @@ from batbench.filtering.sigma_points import (
 from batbench.filtering.smoother import smooth
 from batbench.filtering.ukf import (
     FilterResult,
+    LinearTransition,
     PredictionRecord,
     SquareRootUKF,
     UnitNormConstraint,
@@ -33,6 +34,7 @@ __all__ = [
     "FilterResult",
     "Gaussian",
     "IteratedUpdateResult",
+    "LinearTransition",
     "PredictionRecord",
     "ScaledUnscentedTransform",
     "SigmaPointScheme",

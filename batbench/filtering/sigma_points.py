@@ -133,21 +133,50 @@ class ScaledUnscentedTransform:
         """
         return _scaled_weights(self.alpha, self.beta, self.kappa, n_state)
 
-    def sigma_points(self, gaussian: Gaussian) -> SigmaPoints:
-        """Sigma points ``(2 n + 1, n)`` of one Gaussian and their weights."""
+    def sigma_points(self, gaussian: Gaussian, *, n_leading: int | None = None) -> SigmaPoints:
+        """Sigma points ``(2 n + 1, n)`` of one Gaussian and their weights.
+
+        Parameters
+        ----------
+        gaussian : Gaussian
+            ``(n,)``.
+        n_leading : int, optional
+            For a function of the first ``k = n_leading`` entries only: the ``2 k + 1`` points
+            ``m``, ``m +- c L[:, j]`` (``j < k``), with the weights of the other ``2 (n - k)``
+            added to the centre's. ``L`` is lower triangular, so those other points equal ``m``
+            on the first ``k`` entries: the function's unscented mean and covariance are the
+            same, for ``(2 n + 1) / (2 k + 1)`` times fewer evaluations.
+
+        Examples
+        --------
+        >>> g = Gaussian([0.0, 1.0], [[1.0, 0.0], [0.5, 2.0]])
+        >>> reduced = ScaledUnscentedTransform().sigma_points(g, n_leading=1)
+        >>> reduced.points.shape, reduced.weights.covariance.tolist()
+        ((3, 2), [2.5, 0.25, 0.25])
+        """
         if gaussian.batch_shape:
             raise InputError(
                 f"sigma_points takes a single Gaussian; got a batch of shape "
                 f"{gaussian.batch_shape}."
             )
         n_state = gaussian.n_state
-        points = np.empty((2 * n_state + 1, n_state))
+        if n_leading is None:
+            n_leading = n_state
+        elif isinstance(n_leading, bool) or not isinstance(n_leading, int | np.integer) or not (
+                1 <= n_leading <= n_state):
+            raise InputError(f"n_leading must be an integer from 1 to the state size {n_state};"
+                             f" got {n_leading!r}.")
+        points = np.empty((2 * n_leading + 1, n_state))
         points[0] = gaussian.mean
-        plus, minus = points[1 : n_state + 1], points[n_state + 1 :]
-        np.multiply(gaussian.chol_cov.T, self.spread(n_state), out=plus)  # row j = c L[:, j]
+        plus, minus = points[1 : n_leading + 1], points[n_leading + 1 :]
+        # row j = c L[:, j]
+        np.multiply(gaussian.chol_cov[:, :n_leading].T, self.spread(n_state), out=plus)
         np.subtract(gaussian.mean, plus, out=minus)
         plus += gaussian.mean
-        return SigmaPoints(points, self.weights(n_state))
+        if n_leading == n_state:
+            return SigmaPoints(points, self.weights(n_state))
+        return SigmaPoints(points, _folded_weights(self.alpha, self.beta, self.kappa, n_state,
+                                                   int(n_leading)))
 
 
 @lru_cache(maxsize=64)
@@ -161,3 +190,17 @@ def _scaled_weights(alpha: float, beta: float, kappa: float, n_state: int) -> Si
     mean.flags.writeable = False
     covariance.flags.writeable = False
     return SigmaWeights(mean, covariance)
+
+
+@lru_cache(maxsize=64)
+def _folded_weights(alpha: float, beta: float, kappa: float, n_state: int,
+                    n_leading: int) -> SigmaWeights:
+    """Weights of the ``2 k + 1`` leading points: the other ``2 (n - k)`` join the centre."""
+    full = _scaled_weights(alpha, beta, kappa, n_state)
+    folded = []
+    for weights in (full.mean, full.covariance):
+        reduced = np.full(2 * n_leading + 1, weights[1])
+        reduced[0] = weights[0] + 2 * (n_state - n_leading) * weights[1]
+        reduced.flags.writeable = False
+        folded.append(reduced)
+    return SigmaWeights(*folded)

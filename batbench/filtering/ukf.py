@@ -43,14 +43,13 @@ from batbench.filtering.linalg import (
 )
 from batbench.filtering.sigma_points import (
     ScaledUnscentedTransform,
-    SigmaPoints,
     SigmaPointScheme,
-    SigmaWeights,
 )
 from batbench.filtering.smoother import smooth
 
 __all__ = [
     "FilterResult",
+    "LinearTransition",
     "PredictionRecord",
     "SquareRootUKF",
     "UnitNormConstraint",
@@ -273,20 +272,61 @@ def _apply_constraint(constraint: Constraint | None, gaussian: Gaussian) -> Gaus
 
 
 @dataclass(frozen=True)
-class _Propagation:
-    sigma: SigmaPoints
-    mean: np.ndarray
-    deviations: np.ndarray
-    prior_mean: np.ndarray
+class LinearTransition:
+    """A linear transition ``x -> F x``, callable on batches like any transition.
 
-    @property
-    def state_deviations(self) -> np.ndarray:
-        """Sigma points minus the prior mean, state part ``(n_sigma, n_x)``."""
-        return self.sigma.points[:, : self.prior_mean.size] - self.prior_mean
+    :func:`predict` and :func:`predict_with_record` recognise it and propagate the prior in
+    closed form: the unscented transform of a linear map is exact (``F P F^T``, cross-covariance
+    ``P F^T``) whatever the sigma points, so the ``n`` columns of ``F S`` replace the
+    ``2 n + 1`` propagated points, with the same result and half the work.
+
+    Parameters
+    ----------
+    matrix : (n_x, n_x) array_like
+        ``F``.
+
+    Examples
+    --------
+    >>> step = LinearTransition([[1.0, 0.1], [0.0, 1.0]])  # position += 0.1 * rate
+    >>> step(np.array([[0.0, 2.0]])).tolist()
+    [[0.2, 2.0]]
+    """
+
+    matrix: np.ndarray
+
+    def __post_init__(self) -> None:
+        matrix = np.array(self.matrix, dtype=float)
+        if matrix.ndim != 2 or matrix.shape[0] != matrix.shape[1] or not np.all(
+                np.isfinite(matrix)):
+            raise InputError(f"LinearTransition needs a finite square matrix (n_x, n_x); got "
+                             f"shape {matrix.shape}.")
+        matrix.flags.writeable = False
+        object.__setattr__(self, "matrix", matrix)
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        return np.asarray(points, dtype=float) @ self.matrix.T
+
+
+@dataclass(frozen=True)
+class _Propagation:
+    """Propagated deviations: ``cov(output) = deviations^T diag(weights) deviations``."""
+
+    mean: np.ndarray
+    deviations: np.ndarray  # (n_rows, n_x) output minus mean
+    state_deviations: np.ndarray  # (n_rows, n_x) input minus the prior mean
+    weights: np.ndarray  # (n_rows,) covariance weights
 
 
 def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Propagation:
     n_x = prior.n_state
+    if isinstance(transition, LinearTransition) and augmented_noise_chol is None:
+        if transition.matrix.shape != (n_x, n_x):
+            raise InputError(f"{step}: the LinearTransition is {transition.matrix.shape} but "
+                             f"the state has {n_x} entries.")
+        factor_rows = np.ascontiguousarray(prior.chol_cov.T)  # row j = S[:, j]
+        return _Propagation(mean=transition.matrix @ prior.mean,
+                            deviations=factor_rows @ transition.matrix.T,
+                            state_deviations=factor_rows, weights=np.ones(n_x))
     if augmented_noise_chol is None:
         augmented = prior
     else:
@@ -306,10 +346,10 @@ def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Pro
     propagated = _evaluate(transition, sigma.points, n_x, what="transition", step=step)
     mean = sigma.weights.mean @ propagated
     return _Propagation(
-        sigma=sigma,
         mean=mean,
         deviations=propagated - mean,
-        prior_mean=prior.mean,
+        state_deviations=sigma.points[:, :n_x] - prior.mean,
+        weights=sigma.weights.covariance,
     )
 
 
@@ -325,7 +365,7 @@ def _prepare_predict(prior, transition, chol_process_noise, augmented_noise_chol
     noise = None if chol_process_noise is None else _noise_factor(
         chol_process_noise, prior.n_state, name="chol_process_noise"
     )
-    weights = propagation.sigma.weights.covariance
+    weights = propagation.weights
     return propagation, noise, weights, _weight_split(weights)
 
 
@@ -345,7 +385,8 @@ def predict(
         ``(n_x,)`` state at step k.
     transition : callable
         ``(n_sigma, n_x) -> (n_sigma, n_x)``, or ``(n_sigma, n_x + n_w) -> (n_sigma, n_x)``
-        when ``augmented_noise_chol`` is given (the last ``n_w`` columns are the noise).
+        when ``augmented_noise_chol`` is given (the last ``n_w`` columns are the noise). A
+        :class:`LinearTransition` is propagated in closed form (same result, half the work).
     chol_process_noise : (n_x, n_x) or (n_x,) array_like, optional
         Additive process noise as a lower Cholesky factor, or its standard deviations.
         ``None``: no additive noise.
@@ -543,7 +584,7 @@ def update(
     noise = _checked_noise(measurement_noise, n_z, name="measurement_noise")
     n_leading = _checked_measured_states(n_measured_states, prior.n_state)
     reduced = n_leading < prior.n_state and type(scheme) is ScaledUnscentedTransform
-    sigma = _leading_sigma_points(scheme, prior, n_leading) if reduced else scheme.sigma_points(
+    sigma = scheme.sigma_points(prior, n_leading=n_leading) if reduced else scheme.sigma_points(
         prior)
     predicted_rows = _evaluate(
         measurement_function, sigma.points, n_z, what="measurement function", step=step
@@ -608,30 +649,6 @@ def _checked_measured_states(n_measured_states, n_state: int) -> int:
     return int(n_measured_states)
 
 
-def _leading_sigma_points(scheme: ScaledUnscentedTransform, prior: Gaussian, n_leading: int):
-    """The ``2 k + 1`` points ``m``, ``m +- c S[:, j]`` (``j < k``) with the folded weights.
-
-    The other ``2 (n - k)`` points agree with ``m`` on the first ``k`` entries, so a function of
-    those alone maps them to the centre's value: their weights join the centre's.
-    """
-    n_state = prior.n_state
-    full = scheme.weights(n_state)
-    spread = scheme.spread(n_state)
-    points = np.empty((2 * n_leading + 1, n_state))
-    points[0] = prior.mean
-    plus, minus = points[1 : n_leading + 1], points[n_leading + 1 :]
-    np.multiply(prior.chol_cov[:, :n_leading].T, spread, out=plus)
-    np.subtract(prior.mean, plus, out=minus)
-    plus += prior.mean
-    folded = 2 * (n_state - n_leading)
-    weights = []
-    for full_weights in (full.mean, full.covariance):
-        reduced = np.full(2 * n_leading + 1, full_weights[1])
-        reduced[0] = full_weights[0] + folded * full_weights[1]
-        weights.append(reduced)
-    return SigmaPoints(points, SigmaWeights(*weights))
-
-
 def _unfolded(scheme, prior, n_leading, rows_used):
     """All ``2 n + 1`` sigma points and measurement rows from the ``2 k + 1`` evaluated ones."""
     n_state = prior.n_state
@@ -692,7 +709,8 @@ def _information_update(prior, sigma, rows_used, predicted_used, innovation, noi
 
     The sigma points ``m`` and ``m +- c S[:, j]`` with weights ``w0 >= 0`` and ``w = 1/(2c^2)``
     (``j`` up to ``n``, or up to ``k`` with the folded centre weight of
-    :func:`_leading_sigma_points`, when ``x - m = S_1 u_a`` on the first ``k`` columns)
+    ``ScaledUnscentedTransform.sigma_points(n_leading=k)``, when ``x - m = S_1 u_a`` on the
+    first ``k`` columns)
     define a linear-Gaussian model in ``N = 2n + 1`` standard normal coordinates ``u``:
     ``x - m = S u_a`` and ``z - z_mean = A u + v`` with ``A = [E, e0, H]``,
     ``H = sqrt(w/2) (Z+ - Z-)``, ``E = sqrt(w/2) (Z+ + Z- - 2 z_mean)``,

@@ -239,6 +239,29 @@ class ArticulatedModel:
         """
         return self._chain(q, lengths=lengths, scale=scale, rotations=True)
 
+    @cached_property
+    def _joint_terms(self) -> np.ndarray:
+        """Constant parts of each joint's rotation, rest folded in, as one block matrix.
+
+        Rodrigues: ``R(a, t) = cos t I + (1 - cos t) a a^T + sin t [a]x``, linear in
+        ``(cos t, 1 - cos t, sin t)``; a segment's first joint is premultiplied by the
+        segment's rest rotation, which saves a matrix product per segment in :meth:`_chain`.
+        """
+        terms = []
+        for seg in self.segments:
+            for j, axis in enumerate(seg.axes):
+                x, y, z = axis
+                cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+                before = seg.rest if j == 0 else np.eye(3)
+                terms.append([(before @ m).reshape(9)
+                              for m in (np.eye(3), np.outer(axis, axis), cross)])
+        # block-diagonal (3 n_side_dof, 9 n_side_dof): all joints of a side in one matrix product
+        n = len(terms)
+        blocks = np.zeros((3 * n, 9 * n))
+        for j, term in enumerate(terms):
+            blocks[3 * j : 3 * j + 3, 9 * j : 9 * j + 9] = term
+        return blocks
+
     def _chain(self, q, *, lengths=None, scale=None, rotations=True):
         """The kinematic chain; ``rotations=False`` skips what only frames need."""
         q = self._check_q(q)
@@ -246,42 +269,55 @@ class ArticulatedModel:
         n_side, n_seg = len(self.sides), len(self.segments)
         L = self._lengths(lengths, batch)[..., None, :]                      # (..., 1, S)
         angles = q[..., len(BODY_DOF_NAMES):].reshape(*batch, n_side, -1)   # (..., side, 23)
+        # every joint rotation of every side in one product: (..., side, 23, 3, 3)
+        coefficients = np.empty((*angles.shape, 3))
+        np.cos(angles, out=coefficients[..., 0])
+        np.subtract(1.0, coefficients[..., 0], out=coefficients[..., 1])
+        np.sin(angles, out=coefficients[..., 2])
+        joints = (coefficients.reshape(-1, 3 * angles.shape[-1]) @ self._joint_terms).reshape(
+            *angles.shape, 3, 3)
         rots = [None] * n_seg
-        origins = [None] * n_seg
-        # every joint rotation of every side in one vectorised call: (..., side, 23, 3, 3)
-        joints = axis_angle_to_matrix(self._all_axes, angles)
+        origins = np.empty((*batch, n_side, n_seg, 3))
+        axes_x = np.empty((*batch, n_side, n_seg, 3))
         col = 0
         for i, seg in enumerate(self.segments):
             if seg.parent < 0:
-                R_parent = np.eye(3)
-                origin = np.broadcast_to(np.asarray(seg.attach) * self.scale, (*batch, n_side, 3))
+                R_parent = None
+                origins[..., i, :] = np.asarray(seg.attach) * self.scale
             else:
                 R_parent = rots[seg.parent]
-                origin = origins[seg.parent]
                 if seg.attach == "tip":
-                    origin = origin + R_parent[..., :, 0] * L[..., seg.parent, None]
-            R = R_parent @ seg.rest
+                    np.multiply(axes_x[..., seg.parent, :], L[..., seg.parent, None],
+                                out=origins[..., i, :])
+                    origins[..., i, :] += origins[..., seg.parent, :]
+                else:
+                    origins[..., i, :] = origins[..., seg.parent, :]
             k = len(seg.dof_names)
-            for j in range(k):
-                R = R @ joints[..., col + j, :, :]
+            if k == 0:
+                R = seg.rest if R_parent is None else R_parent @ seg.rest
+            else:  # the first joint carries the rest rotation (_joint_terms)
+                R = joints[..., col, :, :] if R_parent is None else (
+                    R_parent @ joints[..., col, :, :])
+                for j in range(1, k):
+                    R = R @ joints[..., col + j, :, :]
             col += k
-            rots[i], origins[i] = R, origin
-        origins = np.stack(np.broadcast_arrays(*origins), axis=-2)
-        axes_x = np.stack(np.broadcast_arrays(*[r[..., :, 0] for r in rots]), axis=-2)
+            rots[i] = np.broadcast_to(R, (*batch, n_side, 3, 3))
+            axes_x[..., i, :] = rots[i][..., :, 0]
         tips = origins + axes_x * L[..., :, None]
         # right side (and any further side) = left description mirrored through x-z
         mirror = np.array([1.0, -1.0, 1.0])
         side_sign = np.ones((n_side, 1, 3))
         side_sign[1:] = mirror
-        origins = origins * side_sign
-        tips = tips * side_sign
         if scale is not None:
-            factor = np.asarray(scale, dtype=float)[..., None, None, None]
-            origins, tips = origins * factor, tips * factor
+            side_sign = side_sign * np.asarray(scale, dtype=float)[..., None, None, None]
+        origins *= side_sign
+        tips *= side_sign
         if not rotations:
             return None, origins, tips
-        frames = np.stack(np.broadcast_arrays(*rots), axis=-3)
-        frames = frames * side_sign[..., None] * side_sign[..., None, :]
+        frames = np.stack(rots, axis=-3)
+        mirror_sign = np.ones((n_side, 1, 3))
+        mirror_sign[1:] = mirror
+        frames = frames * mirror_sign[..., None] * mirror_sign[..., None, :]
         return frames, origins, tips
 
     def body_pose(self, q):

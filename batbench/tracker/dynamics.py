@@ -1,8 +1,11 @@
 """State layout, the transition of eq. 7, process noise and the quaternion constraint.
 
-The filter state is ``[q, dq/dt, (d2q/dt2), (scale)]``: the pose, its rate of change (and its
-acceleration for the constant-acceleration model), and optionally the animal's size factor held
-as a near-constant state (paper §3.3.1: ``q_{n+1} = q_n + n`` with a small variance ``n``).
+The filter state is ``[q, (scale), dq/dt, (d2q/dt2)]``: the pose, optionally the animal's size
+factor held as a near-constant state (paper §3.3.1: ``q_{n+1} = q_n + n`` with a small variance
+``n``), then the pose's rate of change (and its acceleration for the constant-acceleration
+model). What the cameras see (pose and size) comes first: the measurement reads only the first
+``n_measured`` entries, so the filter evaluates it on ``2 n_measured + 1`` sigma points instead
+of ``2 n_state + 1`` (:func:`batbench.filtering.update`, ``n_measured_states``).
 """
 
 from __future__ import annotations
@@ -39,12 +42,22 @@ class StateLayout:
         return self.n_q * (self.order + 1) + int(self.has_scale)
 
     @property
+    def n_measured(self) -> int:
+        """Leading entries the cameras see: the pose and the size factor."""
+        return self.n_q + int(self.has_scale)
+
+    @property
     def q(self) -> slice:
         return slice(0, self.n_q)
 
     @property
     def velocity(self) -> slice:
-        return slice(self.n_q, 2 * self.n_q)
+        return slice(self.n_measured, self.n_measured + self.n_q)
+
+    @property
+    def acceleration(self) -> slice | None:
+        start = self.n_measured + self.n_q
+        return slice(start, start + self.n_q) if self.order == 2 else None
 
     @property
     def quaternion(self) -> slice:
@@ -52,15 +65,14 @@ class StateLayout:
 
     @property
     def scale_index(self) -> int | None:
-        return self.n_state - 1 if self.has_scale else None
+        return self.n_q if self.has_scale else None
 
     def names(self, dof_names) -> list[str]:
-        """State entry names: dofs, ``d_<dof>`` rates, ``dd_<dof>`` accelerations, ``scale``."""
-        names = list(dof_names) + [f"d_{n}" for n in dof_names]
+        """State entry names: dofs, ``scale``, ``d_<dof>`` rates, ``dd_<dof>`` accelerations."""
+        names = list(dof_names) + (["scale"] if self.has_scale else [])
+        names += [f"d_{n}" for n in dof_names]
         if self.order == 2:
             names += [f"dd_{n}" for n in dof_names]
-        if self.has_scale:
-            names.append("scale")
         return names
 
     def scale_of(self, x):
@@ -71,11 +83,12 @@ class StateLayout:
 def transition_matrix(layout: StateLayout, dt: float) -> np.ndarray:
     """Linear transition ``F (n_state, n_state)`` of the constant-velocity/acceleration model."""
     n = layout.n_q
+    q, v, a = layout.q, layout.velocity, layout.acceleration
     F = np.eye(layout.n_state)
-    F[:n, n:2 * n] = dt * np.eye(n)
+    F[q, v] = dt * np.eye(n)
     if layout.order == 2:
-        F[:n, 2 * n:3 * n] = 0.5 * dt**2 * np.eye(n)
-        F[n:2 * n, 2 * n:3 * n] = dt * np.eye(n)
+        F[q, a] = 0.5 * dt**2 * np.eye(n)
+        F[v, a] = dt * np.eye(n)
     return F
 
 
@@ -100,24 +113,25 @@ def chol_process_noise(layout: StateLayout, dt: float, sigma_per_dof, scale_sigm
     -------
     (n_state, n_state) ndarray
     """
-    n = layout.n_q
     s = np.asarray(sigma_per_dof, dtype=float)
     L = np.zeros((layout.n_state, layout.n_state))
-    idx = np.arange(n)
+    idx = np.arange(layout.n_q)
+    q, v = idx, layout.velocity.start + idx  # rows (and columns) of pose and rate entries
     if layout.order == 1:
-        L[idx, idx] = s * np.sqrt(dt**3 / 3)
-        L[n + idx, idx] = s * np.sqrt(3.0) / 2 * np.sqrt(dt)
-        L[n + idx, n + idx] = s * np.sqrt(dt / 4)
+        L[q, q] = s * np.sqrt(dt**3 / 3)
+        L[v, q] = s * np.sqrt(3.0) / 2 * np.sqrt(dt)
+        L[v, v] = s * np.sqrt(dt / 4)
     else:
         block = np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
                           [dt**4 / 8, dt**3 / 3, dt**2 / 2],
                           [dt**3 / 6, dt**2 / 2, dt]])
         c = np.linalg.cholesky(block)
+        entries = (q, v, layout.acceleration.start + idx)
         for i in range(3):
             for j in range(i + 1):
-                L[i * n + idx, j * n + idx] = s * c[i, j]
+                L[entries[i], entries[j]] = s * c[i, j]
     if layout.has_scale:
-        L[-1, -1] = scale_sigma * np.sqrt(dt)
+        L[layout.scale_index, layout.scale_index] = scale_sigma * np.sqrt(dt)
     return L
 
 
@@ -153,13 +167,13 @@ class PoseConstraint:
 
     def __call__(self, g: Gaussian) -> Gaussian:
         qs = self.layout.quaternion
-        n = self.layout.n_q
+        rate = self.layout.velocity.start
         mean = np.array(g.mean, dtype=float)
         quat = mean[qs]
         norm = np.linalg.norm(quat)
         u = quat / norm
         mean[qs] = u
-        vs = slice(qs.start + n, qs.stop + n)
+        vs = slice(qs.start + rate, qs.stop + rate)
         mean[vs] -= u * (u @ mean[vs])
         if self.lower is not None:
             # joint limits: estimate projection of the mean onto the box (Simon & Chia 2002,

@@ -22,6 +22,7 @@ from batbench import schema
 from batbench.errors import InputError
 from batbench.filtering import (
     Gaussian,
+    LinearTransition,
     PredictionRecord,
     ScaledUnscentedTransform,
     iterated_update,
@@ -173,7 +174,7 @@ class Tracker:
         self._h = _MeasurementModel(self.model, self.rig, self.layout,
                                     limits=self.model.limits if self.config.enforce_limits
                                     else None)
-        self._F = transition_matrix(self.layout, self.dt)
+        self._F = LinearTransition(transition_matrix(self.layout, self.dt))  # eq. 7
         sig = [self.config.process_noise.for_dof(n) for n in self.model.dof_names]
         self._chol_q = chol_process_noise(self.layout, self.dt, sig,
                                           self.config.process_noise.scale)
@@ -367,14 +368,14 @@ class Tracker:
         cov[lay.velocity, lay.velocity] = np.diag(v_std**2)
         if lay.order == 2:
             a_std = 10 * v_std / np.sqrt(self.dt)
-            sl = slice(2 * n_q, 3 * n_q)
-            cov[sl, sl] = np.diag(a_std**2)
+            cov[lay.acceleration, lay.acceleration] = np.diag(a_std**2)
         mean = np.zeros(lay.n_state)
         mean[:n_q] = fit.q
         if lay.has_scale:
-            mean[-1] = fit.scale
-            cov[:n_q, -1] = cov[-1, :n_q] = fit.cov[:n_q, n_q]
-            cov[-1, -1] = fit.cov[n_q, n_q]
+            si = lay.scale_index
+            mean[si] = fit.scale
+            cov[:n_q, si] = cov[si, :n_q] = fit.cov[:n_q, n_q]
+            cov[si, si] = fit.cov[n_q, n_q]
         posterior = Gaussian.from_covariance(mean, cov)
         self._clear_after(index - 1)
         self._index = self._init_index = index
@@ -457,8 +458,7 @@ class Tracker:
             raise TrackerStateError(f"frame {self.frame} is the last of the sequence")
         i = self._index + 1
         post = self._posteriors[self._index]
-        F = self._F
-        record = predict_with_record(post, lambda x: x @ F.T, self._chol_q, scheme=self.scheme)
+        record = predict_with_record(post, self._F, self._chol_q, scheme=self.scheme)
         self._records[self._index] = record
         prior = record.predicted
         self._priors[i] = prior
@@ -475,7 +475,8 @@ class Tracker:
 
     def _predicted_markers(self, prior):
         """Unscented mean ``(C, M, 2)`` and covariance ``(C, M, 2, 2)`` of the markers (px)."""
-        sp = self.scheme.sigma_points(prior)
+        # the points that move pose or size: the update evaluates the same ones (cached in _h)
+        sp = self.scheme.sigma_points(prior, n_leading=self.layout.n_measured)
         uv = self._h.pixels(sp.points)                                # (k, C, M, 2)
         k = uv.shape[0]
         flat = uv.reshape(k, -1)
@@ -552,7 +553,7 @@ class Tracker:
             self._arrays["update_iterations"][i] = result.iterations
         else:
             result = update(prior, z, self._h, noise, scheme=self.scheme, mask=np.isfinite(z),
-                            constraint=None)
+                            constraint=None, n_measured_states=self.layout.n_measured)
             self._arrays["update_iterations"][i] = 0
         self._arrays["n_limited"][i] = self._constraint.clip_count(result.posterior)
         post = self._constraint(result.posterior)
@@ -706,7 +707,7 @@ class Tracker:
     # ------------------------------------------------------------------ outputs
     def _moments(self, g: Gaussian):
         """Angles (deg) and marker positions (m) with standard deviations, unscented."""
-        sp = self.scheme.sigma_points(g)
+        sp = self.scheme.sigma_points(g, n_leading=self.layout.n_measured)  # rates: no effect
         x = sp.points
         q = x[:, self.layout.q]
         wm, wc = sp.weights.mean, sp.weights.covariance
