@@ -301,8 +301,8 @@ class ArticulatedModel:
                 for j in range(1, k):
                     R = R @ joints[..., col + j, :, :]
             col += k
-            rots[i] = np.broadcast_to(R, (*batch, n_side, 3, 3))
-            axes_x[..., i, :] = rots[i][..., :, 0]
+            rots[i] = R  # (..., side, 3, 3), or (3, 3) for a root without joints
+            axes_x[..., i, :] = R[..., :, 0]
         tips = origins + axes_x * L[..., :, None]
         # right side (and any further side) = left description mirrored through x-z
         mirror = np.array([1.0, -1.0, 1.0])
@@ -314,7 +314,7 @@ class ArticulatedModel:
         tips *= side_sign
         if not rotations:
             return None, origins, tips
-        frames = np.stack(rots, axis=-3)
+        frames = np.stack(np.broadcast_arrays(*rots), axis=-3)
         mirror_sign = np.ones((n_side, 1, 3))
         mirror_sign[1:] = mirror
         frames = frames * mirror_sign[..., None] * mirror_sign[..., None, :]
