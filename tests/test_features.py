@@ -321,3 +321,17 @@ def test_refine_click_snaps_to_nearest_dot():
     assert np.hypot(*(many.uv[0] - dots[1])) < 0.15
     # a click further than the radius from every dot is not snapped
     assert not refine_click(image, [20.3, 32.0], 3.0).found
+
+
+def test_patches_equal_clipped_fancy_indexing_inside_and_over_the_border():
+    from batbench.features.corners import _cut_patches
+
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (100, 120), dtype=np.uint8)
+    centres = rng.integers(-30, 150, (200, 2))
+    offsets = np.arange(-20, 21)
+    rows, cols = centres[:, 1, None] + offsets, centres[:, 0, None] + offsets
+    expected = image[np.clip(rows, 0, 99)[:, :, None], np.clip(cols, 0, 119)[:, None, :]]
+    inside = ((rows[:, 0] >= 0) & (rows[:, -1] < 100) & (cols[:, 0] >= 0) & (cols[:, -1] < 120))
+    assert inside.any() and not inside.all()
+    np.testing.assert_array_equal(_cut_patches(image, rows, cols), expected)

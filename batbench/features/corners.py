@@ -248,7 +248,7 @@ def _candidates(image: np.ndarray, centres: np.ndarray, half: np.ndarray,
     offsets = np.arange(-hp, hp + 1)
     rows = centre_px[:, 1, None] + offsets  # (M, P)
     cols = centre_px[:, 0, None] + offsets
-    patches = image[np.clip(rows, 0, h - 1)[:, :, None], np.clip(cols, 0, w - 1)[:, None, :]]
+    patches = _cut_patches(image, rows, cols)
     r = config.tophat_radius
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
     tophat = cv2.morphologyEx(patches.reshape(m * p, p), cv2.MORPH_TOPHAT, kernel)
@@ -266,7 +266,8 @@ def _candidates(image: np.ndarray, centres: np.ndarray, half: np.ndarray,
     in_v = (np.abs(rows - centres[:, 1, None]) <= half[:, None]) & (rows >= 0) & (rows <= h - 1)
     window = in_v[:, :, None] & in_u[:, None, :]
     # the top-hat's floor per window (noise leaves a positive residual): its median
-    floor = np.median(tophat.reshape(m, q * q), axis=1)  # (M,)
+    middle = (q * q) // 2  # q is odd: the median is one element, found by a partial sort
+    floor = np.partition(tophat.reshape(m, q * q), middle, axis=1)[:, middle]  # (M,)
 
     keep = window & local_max & (response >= config.min_response)
     k, kr, kc = np.nonzero(keep)
@@ -289,6 +290,26 @@ def _candidates(image: np.ndarray, centres: np.ndarray, half: np.ndarray,
     uv = np.stack([cols[k, base_c] + off[:, 0], rows[k, base_r] + off[:, 1]], axis=-1)
     valid &= _inside(uv, image.shape)
     return _Candidates(k[valid], uv[valid])
+
+
+def _cut_patches(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """``image[rows[i], cols[i]]`` for (M, P) index rows, edge pixels repeated outside.
+
+    Windows inside the image are sliced (a copy per window is much cheaper than fancy
+    indexing the whole stack); those reaching over the border are indexed with clipping.
+    """
+    h, w = image.shape
+    m, p = rows.shape
+    patches = np.empty((m, p, p), image.dtype)
+    r0, c0 = rows[:, 0], cols[:, 0]
+    inside = (r0 >= 0) & (c0 >= 0) & (r0 + p <= h) & (c0 + p <= w)
+    for i in np.flatnonzero(inside):
+        patches[i] = image[r0[i]:r0[i] + p, c0[i]:c0[i] + p]
+    edge = np.flatnonzero(~inside)
+    if edge.size:
+        patches[edge] = image[np.clip(rows[edge], 0, h - 1)[:, :, None],
+                              np.clip(cols[edge], 0, w - 1)[:, None, :]]
+    return patches
 
 
 def _log_quadratic_peak(tophat, k, pr, pc, floor, radius):

@@ -10,6 +10,7 @@ and corner refinement on top of the same object.
 from __future__ import annotations
 
 import contextlib
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,12 @@ class _Correction:
     uv: tuple[float, float]
     sigma: float
     snapped: bool
+
+
+@functools.lru_cache(maxsize=256)
+def _chi2_quantile(probability: float, dof: int) -> float:
+    """``stats.chi2.ppf`` (40 us a call), remembered: the tracker asks for few distinct ones."""
+    return float(stats.chi2.ppf(probability, dof))
 
 
 class _MeasurementModel:
@@ -512,10 +519,11 @@ class Tracker:
         d = uv - pred
         seen = np.isfinite(d).all(-1)
         maha = np.full(seen.shape, np.nan)
-        if seen.any():
-            maha[seen] = np.einsum("nd,nd->n", d[seen],
-                                   np.linalg.solve(cov[seen], d[seen][..., None])[..., 0])
-        gate = stats.chi2.ppf(1 - self.config.outlier_gate, 2)
+        if seen.any():  # d^T cov^-1 d of 2 x 2 covariances, in closed form
+            e, a, b, c = d[seen], cov[seen, 0, 0], cov[seen, 0, 1], cov[seen, 1, 1]
+            maha[seen] = (c * e[:, 0] ** 2 - 2 * b * e[:, 0] * e[:, 1] + a * e[:, 1] ** 2) / (
+                a * c - b * b)
+        gate = _chi2_quantile(1 - self.config.outlier_gate, 2)
         rejected = seen & (maha > gate)
         uv[rejected] = np.nan
         self._arrays["n_rejected"][i] = int(rejected.sum())
@@ -565,7 +573,7 @@ class Tracker:
         a["n_measurements"][i] = n
         a["nis"][i] = result.nis if n else np.nan
         a["log_likelihood"][i] = result.log_likelihood if n else np.nan
-        if n and result.nis > stats.chi2.ppf(self.config.divergence_probability, n):
+        if n and result.nis > _chi2_quantile(self.config.divergence_probability, n):
             a["diverged"][i] = 1
             self.messages.append(f"frame {self.frame}: innovation failed the gate "
                                  f"(NIS {result.nis:.0f} for {n} measurements)")
