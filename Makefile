@@ -18,13 +18,13 @@ demo: $(STAMP)
 	$(BIN)/batbench demo --out demo_output
 
 lint: $(STAMP)
-	$(BIN)/ruff check batbench tests benchmarks
+	$(BIN)/ruff check batbench tests benchmarks notebooks
 	$(BIN)/lint-imports
 
 # One BLAS thread: the filter's ~100x100 matrices gain nothing from threads, and on a shared
 # 2-core machine threads spinning against each other made tests several times slower.
 test: $(STAMP)
-	$(BIN)/ruff check batbench tests benchmarks
+	$(BIN)/ruff check batbench tests benchmarks notebooks
 	$(BIN)/lint-imports
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q tests
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q --nbmake notebooks

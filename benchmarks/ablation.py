@@ -38,20 +38,21 @@ Measured (240 frames each; degrees; "lost" (frame, marker) pairs, "wrong" measur
 ==============  ==============  ===========  ===========  ===================  ====  =====
 flight          prediction      RMS filt.    RMS smth.    worst filt. / smth.  lost  wrong
 ==============  ==============  ===========  ===========  ===================  ====  =====
-sample (7)      kalman          0.76         0.65         2.60 / 2.85          21    0
-sample (7)      flow            0.75         0.66         2.62 / 2.87          0     0
-sample (7)      fused           0.72         0.65         2.61 / 2.85          0     0
-sample (7)      fused+fallback  0.73         0.65         2.62 / 2.86          0     0
-seed 11         kalman          0.94         0.87         3.27 / 3.66          20    1
-seed 11         flow            0.96         0.87         3.24 / 3.66          0     0
-seed 11         fused           0.93         0.87         3.27 / 3.67          0     1
-seed 11         fused+fallback  0.93         0.86         3.29 / 3.65          0     1
-seed 12         kalman          4.92         2.86         30.6 / 16.4          105   1
-seed 12         flow            1.32         0.78         6.84 / 3.56          0     0
-seed 12         fused           1.31         0.78         6.80 / 3.56          0     0
-seed 12         fused+fallback  1.31         0.78         6.82 / 3.55          0     0
+sample (7)      kalman          0.55         0.41         1.91 / 1.85          21    0
+sample (7)      flow            0.52         0.42         1.91 / 1.87          0     0
+sample (7)      fused           0.51         0.41         1.91 / 1.86          0     0
+sample (7)      fused+fallback  0.51         0.41         1.92 / 1.86          0     0
+seed 11         kalman          0.71         0.60         2.56 / 2.51          20    1
+seed 11         flow            0.70         0.60         2.48 / 2.49          0     0
+seed 11         fused           0.69         0.60         2.56 / 2.52          0     1
+seed 11         fused+fallback  0.70         0.60         2.57 / 2.52          0     1
+seed 12         kalman          0.73         0.53         2.90 / 2.34          25    0
+seed 12         flow            0.69         0.53         2.88 / 2.34          0     0
+seed 12         fused           0.67         0.52         2.86 / 2.32          0     0
+seed 12         fused+fallback  0.68         0.52         2.86 / 2.30          0     0
 ==============  ==============  ===========  ===========  ===================  ====  =====
 
+Corner measurements lie a median 0.08 px from the true projections on every flight.
 The flow carries the search through the first frames, where the Kalman prediction is wide
 (seed 12's clicks leave the hip rotation free); fused and flow-only agree within 0.03 degree.
 The worst joint is the hip rotation everywhere (in marker mode too).

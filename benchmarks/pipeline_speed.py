@@ -15,14 +15,13 @@ Two runs of the same frames:
 Timing is wall-clock (``time.perf_counter``); run with ``OPENBLAS_NUM_THREADS=1`` on an otherwise
 idle machine. Frame 0 (initialisation) is not timed.
 
-Measured (2-core shared machine, 239 frames): 24-26 frames/s as shipped, 22 serial. Per frame,
-serial: image work 12 ms (flow 6.4 on crops around the markers, corners 4.7, start points 0.8,
-fusion 0.3) plus reading 7.5 ms (mostly hidden by the read-ahead thread); the tracker's own
-work 26 ms (sigma-point projection of the prediction 7.1, update 4.9, posterior outputs 4.7,
-mesh visibility 3.4, SR-UKF prediction 2.4, the rest 3.4, of which 1.7 ms is threadpoolctl
-re-scanning the loaded libraries in every ``step()``). Running the four cameras' flow and corner
-searches on two threads was slower (21 against 26 frames/s: the numpy parts hold the GIL), so
-they run in turn.
+Measured (2-core shared machine, 239 frames, three runs): 51.8-52.0 frames/s as shipped
+(19.3 ms/frame), 39 serial. Per frame, serial: reading 7.4 ms (hidden by the read-ahead thread),
+optical flow 6.0 (on crops around the markers), corners 3.8, start points and fusion 0.6; the
+tracker's own work 8.3 ms: predicted markers (FK and projection of 109 sigma points) 1.7,
+posterior outputs 1.6, mesh visibility 1.4, SR-UKF prediction 1.0 (closed form, the transition
+is linear), update 0.7, the rest 1.2 (gating, bookkeeping). Running the four cameras' flow and
+corner searches on two threads was slower (the numpy parts hold the GIL), so they run in turn.
 
 Usage: ``python benchmarks/pipeline_speed.py [--frames 240] [--sequence DIR] [--json]``; with
 ``--json`` the last line is one JSON object with ``frames_per_second``,

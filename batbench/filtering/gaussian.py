@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from batbench.errors import FactorizationError, InputError
+from batbench.filtering.linalg import has_upper_entries
 
 __all__ = ["Gaussian"]
 
@@ -60,7 +61,7 @@ class Gaussian:
             )
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(chol_cov))):
             raise InputError("Gaussian mean and chol_cov must be finite (no NaN or inf).")
-        if np.any(np.triu(chol_cov, 1)):
+        if chol_cov.size and has_upper_entries(chol_cov):
             raise InputError(
                 "Gaussian chol_cov must be lower triangular (zeros above the diagonal); pass "
                 "np.linalg.cholesky(cov) or use Gaussian.from_covariance."

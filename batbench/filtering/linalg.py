@@ -11,6 +11,8 @@ orthogonal transform to further columns: the "array" form of the Kalman update).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.linalg import blas, lapack
 
@@ -27,6 +29,24 @@ __all__ = [
 
 _EPS = np.finfo(float).eps
 _BLOCK = 16  # block size of dtpqrt: 8 to 16 is fastest at the bat's sizes (n = 106, n_z = 256)
+
+
+@lru_cache(maxsize=32)
+def _strict_upper_flat(n: int) -> np.ndarray:
+    """Flat indices of the entries above the diagonal of a C-ordered ``(n, n)`` array."""
+    index = np.ravel_multi_index(np.triu_indices(n, 1), (n, n))
+    index.flags.writeable = False
+    return index
+
+
+def has_upper_entries(square: np.ndarray) -> bool:
+    """Whether any of ``square (..., n, n)`` has a nonzero above its diagonal.
+
+    ``np.triu`` builds a mask each call; a gather of cached indices is several times faster.
+    """
+    n = square.shape[-1]
+    flat = np.ascontiguousarray(square).reshape(-1, n * n)
+    return bool(flat[:, _strict_upper_flat(n)].any())
 
 
 def solve_triangular(
@@ -216,7 +236,9 @@ def lower_factor_from_rows(
     if lower_block is None:
         top = np.zeros((n_col, n_col), order="F")
     else:
-        top = np.asfortranarray(np.tril(lower_block).T)  # upper triangle ignored; own copy
+        lower = np.array(lower_block, dtype=float)  # own copy; its upper triangle is ignored
+        lower.reshape(-1)[_strict_upper_flat(n_col)] = 0.0
+        top = lower.T  # Fortran-ordered upper triangle
     if rows.shape[0] == 0 or n_col == 0:
         upper = top
     else:

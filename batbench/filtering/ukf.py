@@ -37,6 +37,7 @@ from batbench.filtering.gaussian import Gaussian
 from batbench.filtering.linalg import (
     check_nonsingular,
     cholupdate,
+    has_upper_entries,
     joint_factor_from_rows,
     lower_factor_from_rows,
     solve_triangular,
@@ -204,7 +205,7 @@ def _checked_noise(noise, n_dim: int, *, name: str) -> np.ndarray:
     if noise.shape == (n_dim, n_dim):
         if not np.all(np.isfinite(noise)):
             raise InputError(f"{name} must be finite.")
-        if np.any(np.triu(noise, 1)):
+        if has_upper_entries(noise):
             raise InputError(
                 f"{name} must be a lower-triangular Cholesky factor (zeros above the diagonal), "
                 "e.g. np.linalg.cholesky(covariance), or a vector of standard deviations."

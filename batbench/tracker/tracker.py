@@ -296,7 +296,8 @@ class Tracker:
                                     mode=getattr(self.evidence, "name", "markers"),
                                     evidence_config=getattr(self.evidence, "to_toml", str)(),
                                     state_layout=f"order={self.layout.order} "
-                                                 f"scale={int(self.layout.has_scale)}")
+                                                 f"scale={int(self.layout.has_scale)} "
+                                                 "entries=pose,scale,rates")
         self._ds = schema.annotate(xr.Dataset(ds_vars, coords=coords, attrs=attrs))
         self._ds["n_rejected"].attrs.update(long_name="measurements rejected by the outlier gate",
                                             units="1")
