@@ -58,3 +58,30 @@ def test_bad_shapes():
     prior = Gaussian(np.zeros(2), np.eye(2))
     with pytest.raises(InputError, match="same shape"):
         iterated_update(prior, np.zeros(3), lambda x: x, np.ones(2))
+
+
+def test_measured_leading_states_give_the_same_posterior():
+    """A measurement of the first 3 of 6 entries (a point's range and angles; the rest are
+    rates): iterating on the 7 points that probe them equals iterating on all 13."""
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(6, 6))
+    prior = Gaussian.from_covariance(np.array([3.0, 4.0, 1.0, 0.5, -0.2, 0.1]),
+                                     0.3 * A @ A.T + 0.1 * np.eye(6))
+
+    def range_and_angles(x):
+        p = x[..., :3]
+        return np.stack([np.linalg.norm(p, axis=-1), np.arctan2(p[..., 1], p[..., 0]),
+                         np.arctan2(p[..., 2], np.hypot(p[..., 0], p[..., 1]))], axis=-1)
+
+    z = range_and_angles(np.array([3.3, 3.8, 1.2])) + np.array([0.01, -0.002, 0.003])
+    std = np.array([0.02, 0.005, 0.005])
+    full = iterated_update(prior, z, range_and_angles, std)
+    leading = iterated_update(prior, z, range_and_angles, std, n_measured_states=3)
+    assert full.iterations == leading.iterations > 1
+    np.testing.assert_allclose(leading.posterior.mean, full.posterior.mean, rtol=1e-10)
+    np.testing.assert_allclose(leading.posterior.covariance, full.posterior.covariance,
+                               rtol=1e-9, atol=1e-13)
+    assert leading.nis == pytest.approx(full.nis, rel=1e-9)
+    assert leading.log_likelihood == pytest.approx(full.log_likelihood, rel=1e-9)
+    with pytest.raises(InputError, match="n_measured_states must be an integer"):
+        iterated_update(prior, z, range_and_angles, std, n_measured_states=7)

@@ -18,12 +18,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from batbench.errors import InputError
 from batbench.filtering.gaussian import Gaussian
-from batbench.filtering.linalg import lower_factor_from_rows
-from batbench.filtering.sigma_points import ScaledUnscentedTransform
+from batbench.filtering.linalg import lower_factor_from_rows, solve_triangular
+from batbench.filtering.sigma_points import ScaledUnscentedTransform, checked_leading_count
 
 __all__ = ["IteratedUpdateResult", "iterated_update"]
 
@@ -55,7 +54,7 @@ class IteratedUpdateResult:
 
 def iterated_update(prior: Gaussian, measurement, measurement_function, measurement_std, *,
                     scheme=None, mask=None, max_iterations=5, tolerance=1e-3,
-                    constraint=None) -> IteratedUpdateResult:
+                    constraint=None, n_measured_states=None) -> IteratedUpdateResult:
     """Measurement update by iterated posterior linearisation.
 
     Parameters
@@ -78,6 +77,12 @@ def iterated_update(prior: Gaussian, measurement, measurement_function, measurem
     constraint : callable, optional
         ``Gaussian -> Gaussian`` applied to each posterior approximation before it is used
         to linearise again, and to the result.
+    n_measured_states : int, optional
+        The measurement reads only the first ``k`` state entries (see
+        :func:`~batbench.filtering.update`): the regression then uses the ``2 k + 1`` sigma
+        points that probe them, and the linearisation has no columns for the other entries
+        (they are exactly zero: ``Psi^T P^-1`` with ``Psi`` in the span of the factor's first
+        ``k`` columns), so the update works in ``k`` dimensions.
 
     Returns
     -------
@@ -96,34 +101,41 @@ def iterated_update(prior: Gaussian, measurement, measurement_function, measurem
     if not (np.isfinite(z[used]).all() and (std[used] > 0).all()):
         raise InputError("every used measurement row needs a finite value and a positive std")
     m0, S0 = prior.mean, prior.chol_cov
+    n_state = m0.size
+    k = checked_leading_count(n_measured_states, n_state, name="n_measured_states")
+    if type(scheme) is not ScaledUnscentedTransform:
+        k = n_state  # the reduced point set is the scaled unscented transform's
     prior_std = np.maximum(prior.std, 1e-300)
     zu, su = z[used], std[used]
     current = prior
     iterations = 0
     while iterations < max_iterations:
         iterations += 1
-        sp = scheme.sigma_points(current)
+        sp = scheme.sigma_points(current, n_leading=k) if k < n_state else scheme.sigma_points(
+            current)
         Z = np.asarray(measurement_function(sp.points), dtype=float)[:, used]
         wm, wc = sp.weights.mean, sp.weights.covariance
         z_bar = wm @ Z
         dX = sp.points - current.mean
         dZ = Z - z_bar
         cross = (dX * wc[:, None]).T @ dZ                             # Psi (n_x, n_z)
-        # A = Psi^T P^-1 with P = S S^T: two triangular solves
-        tmp = solve_triangular(current.chol_cov, cross, lower=True, check_finite=False)
-        A = solve_triangular(current.chol_cov.T, tmp, lower=False, check_finite=False).T
-        b = z_bar - A @ current.mean
-        # linear update of the PRIOR with z = A x + b + v, whitened by the noise std
+        # A = Psi^T P^-1 with P = S S^T: two triangular solves; only its first k columns
+        tmp = solve_triangular(current.chol_cov, cross, lower=True)
+        A = solve_triangular(current.chol_cov, tmp, lower=True, transpose=True)[:k].T
+        b = z_bar - A @ current.mean[:k]
+        # linear update of the PRIOR with z = A x[:k] + b + v, whitened by the noise std
         Aw = A / su[:, None]
-        r = (zu - b - A @ m0) / su                                    # whitened innovation
-        B = Aw @ S0                                                   # (n_z, n_x)
-        R = np.linalg.qr(np.vstack([np.eye(m0.size), B]), mode="r")   # I + B^T B = R^T R
+        r = (zu - b - A @ m0[:k]) / su                                # whitened innovation
+        B = Aw @ S0[:k, :k]                                           # (n_z, k)
+        R = np.linalg.qr(np.vstack([np.eye(k), B]), mode="r")         # I + B^T B = R^T R
         R = R * np.where(np.diag(R) < 0, -1.0, 1.0)[:, None]
-        y = solve_triangular(R, B.T @ r, trans="T", lower=False, check_finite=False)
-        gain_term = solve_triangular(R, y, lower=False, check_finite=False)
-        mean = m0 + S0 @ gain_term
-        factor_T = solve_triangular(R, S0.T, trans="T", lower=False, check_finite=False)
-        chol = lower_factor_from_rows(factor_T, step="iterated update")  # (S0 R^-1)(...)^T
+        y = solve_triangular(R, B.T @ r, lower=False, transpose=True)
+        gain_term = solve_triangular(R, y, lower=False)
+        mean = m0 + S0[:, :k] @ gain_term
+        # S0 blockdiag(R^-1, I), transposed, re-triangularised by QR
+        factor_T = np.concatenate([solve_triangular(R, S0[:, :k].T, lower=False, transpose=True),
+                                   S0[:, k:].T])
+        chol = lower_factor_from_rows(factor_T, step="iterated update")
         new = Gaussian(mean, chol)
         if constraint is not None:
             new = constraint(new)

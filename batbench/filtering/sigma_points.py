@@ -160,12 +160,7 @@ class ScaledUnscentedTransform:
                 f"{gaussian.batch_shape}."
             )
         n_state = gaussian.n_state
-        if n_leading is None:
-            n_leading = n_state
-        elif isinstance(n_leading, bool) or not isinstance(n_leading, int | np.integer) or not (
-                1 <= n_leading <= n_state):
-            raise InputError(f"n_leading must be an integer from 1 to the state size {n_state};"
-                             f" got {n_leading!r}.")
+        n_leading = checked_leading_count(n_leading, n_state, name="n_leading")
         points = np.empty((2 * n_leading + 1, n_state))
         points[0] = gaussian.mean
         plus, minus = points[1 : n_leading + 1], points[n_leading + 1 :]
@@ -190,6 +185,17 @@ def _scaled_weights(alpha: float, beta: float, kappa: float, n_state: int) -> Si
     mean.flags.writeable = False
     covariance.flags.writeable = False
     return SigmaWeights(mean, covariance)
+
+
+def checked_leading_count(count, n_state: int, *, name: str) -> int:
+    """``count`` as an int in ``1 .. n_state`` (``None``: all ``n_state``), else InputError."""
+    if count is None:
+        return n_state
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or not (
+            1 <= count <= n_state):
+        raise InputError(f"{name} must be an integer from 1 to the state size {n_state} (the "
+                         f"function reads x[:{name}]); got {count!r}.")
+    return int(count)
 
 
 @lru_cache(maxsize=64)

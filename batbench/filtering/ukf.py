@@ -45,6 +45,7 @@ from batbench.filtering.linalg import (
 from batbench.filtering.sigma_points import (
     ScaledUnscentedTransform,
     SigmaPointScheme,
+    checked_leading_count,
 )
 from batbench.filtering.smoother import smooth
 
@@ -583,7 +584,8 @@ def update(
     n_z = measurement.shape[0]
     mask = _resolve_mask(measurement, mask)
     noise = _checked_noise(measurement_noise, n_z, name="measurement_noise")
-    n_leading = _checked_measured_states(n_measured_states, prior.n_state)
+    n_leading = checked_leading_count(n_measured_states, prior.n_state,
+                                      name="n_measured_states")
     reduced = n_leading < prior.n_state and type(scheme) is ScaledUnscentedTransform
     sigma = scheme.sigma_points(prior, n_leading=n_leading) if reduced else scheme.sigma_points(
         prior)
@@ -635,19 +637,6 @@ def update(
         posterior, innovation, log_likelihood, nis, mask, predicted_measurement,
         _innovation_factor=innovation_factor,
     )
-
-
-def _checked_measured_states(n_measured_states, n_state: int) -> int:
-    if n_measured_states is None:
-        return n_state
-    if (isinstance(n_measured_states, bool)
-            or not isinstance(n_measured_states, int | np.integer)
-            or not 1 <= n_measured_states <= n_state):
-        raise InputError(
-            f"n_measured_states must be an integer from 1 to the state size {n_state} (the "
-            f"measurement reads x[:n_measured_states]); got {n_measured_states!r}."
-        )
-    return int(n_measured_states)
 
 
 def _unfolded(scheme, prior, n_leading, rows_used):

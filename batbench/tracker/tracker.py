@@ -558,7 +558,8 @@ class Tracker:
             # a wide prior: one unscented step would linearise over its whole spread
             result = iterated_update(prior, z, self._h, noise, scheme=self.scheme,
                                      mask=np.isfinite(z), constraint=self._constraint,
-                                     max_iterations=self.config.max_iterations)
+                                     max_iterations=self.config.max_iterations,
+                                     n_measured_states=self.layout.n_measured)
             self._arrays["update_iterations"][i] = result.iterations
         else:
             result = update(prior, z, self._h, noise, scheme=self.scheme, mask=np.isfinite(z),
