@@ -315,8 +315,17 @@ class _Propagation:
 
     mean: np.ndarray
     deviations: np.ndarray  # (n_rows, n_x) output minus mean
-    state_deviations: np.ndarray  # (n_rows, n_x) input minus the prior mean
+    inputs: np.ndarray  # (n_rows, >= n_x) the points propagated (or the factor's columns)
+    input_mean: np.ndarray | None  # subtracted from inputs[:, :n_x]; None: they are deviations
     weights: np.ndarray  # (n_rows,) covariance weights
+
+    @property
+    def state_deviations(self) -> np.ndarray:
+        """Inputs minus the prior mean, state part ``(n_rows, n_x)`` (the smoother's record)."""
+        n_x = self.deviations.shape[1]
+        if self.input_mean is None:
+            return self.inputs[:, :n_x]
+        return self.inputs[:, :n_x] - self.input_mean
 
 
 def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Propagation:
@@ -328,7 +337,7 @@ def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Pro
         factor_rows = np.ascontiguousarray(prior.chol_cov.T)  # row j = S[:, j]
         return _Propagation(mean=transition.matrix @ prior.mean,
                             deviations=factor_rows @ transition.matrix.T,
-                            state_deviations=factor_rows, weights=np.ones(n_x))
+                            inputs=factor_rows, input_mean=None, weights=np.ones(n_x))
     if augmented_noise_chol is None:
         augmented = prior
     else:
@@ -350,7 +359,8 @@ def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Pro
     return _Propagation(
         mean=mean,
         deviations=propagated - mean,
-        state_deviations=sigma.points[:, :n_x] - prior.mean,
+        inputs=sigma.points,
+        input_mean=prior.mean,
         weights=sigma.weights.covariance,
     )
 
