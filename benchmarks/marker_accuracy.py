@@ -10,8 +10,8 @@ initialisation are included):
 * the triangulation baseline on the same observations: the fraction of frames where it cannot
   triangulate every marker, and its RMS error;
 * frames per second of marker-mode tracking and the share of that time spent in the SR-UKF
-  (``predict_with_record``, ``update`` and ``iterated_update``, measurement function
-  included).
+  (``predict``, ``update`` and ``iterated_update``, measurement function included; the
+  smoother's records are made by ``smooth()``, not timed).
 
 Usage: ``python benchmarks/marker_accuracy.py [--seeds 11 12] [--frames 240] [--json]``
 """
@@ -64,7 +64,7 @@ def errors(ds, truth):
 
 def evaluate(path):
     seq = open_sequence(path)
-    timers = {n: _Timer(n) for n in ("predict_with_record", "update", "iterated_update")}
+    timers = {n: _Timer(n) for n in ("ukf_predict", "update", "iterated_update")}
     for n, t in timers.items():
         setattr(tracker_module, n, t)
     try:

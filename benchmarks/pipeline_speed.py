@@ -53,7 +53,7 @@ STAGES = {
     "flow start points": (images_module.ImageEvidence, "start_points"),
     "fusion (eq. 9)": (images_module, "fuse_predictions"),
     "corners": (images_module, "refine_markers"),
-    "kalman prediction": (tracker_module, "predict_with_record"),
+    "kalman prediction": (tracker_module, "ukf_predict"),
     "predicted markers": (tracker_module.Tracker, "_predicted_markers"),
     "visibility": (tracker_module, "marker_visibility"),
     "update": (tracker_module, "update"),

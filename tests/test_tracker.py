@@ -239,3 +239,26 @@ def test_config_round_trips_through_toml():
     assert TrackerConfig.from_toml(config.to_toml()) == config
     with pytest.raises(InputError, match="dynamics"):
         TrackerConfig(dynamics="teleport")
+
+
+def test_smoother_records_are_made_late_from_the_posteriors_used(sequence):
+    """The smoother's records are made by smooth(): their predictions equal the forward priors
+    bit for bit, and a corrected posterior gets a new record (never a stale one)."""
+    t = Tracker(sequence)
+    t.initialize()
+    t.run(stop=21, progress=False)
+    t.smooth()
+    for k in range(t._init_index, t._index):
+        record = t._record(k)
+        np.testing.assert_array_equal(record.predicted.mean, t._priors[k + 1].mean)
+        np.testing.assert_array_equal(record.predicted.chol_cov, t._priors[k + 1].chol_cov)
+    current = t._index  # frame 20
+    before = t._record(current)  # made from frame 20's posterior before the correction
+    truth_uv = sequence.truth.uv.sel(frame=20, camera="cam1", marker="left_d3_tip").values
+    t.correct("cam1", "left_d3_tip", truth_uv + [3.0, 2.0], sigma=0.3)
+    after = t._record(current)
+    assert after is not before
+    assert not np.allclose(after.predicted.mean, before.predicted.mean)
+    t.run(stop=23, progress=False)
+    np.testing.assert_array_equal(t._record(current).predicted.mean, t._priors[current + 1].mean)
+    t.smooth()

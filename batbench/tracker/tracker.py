@@ -30,6 +30,7 @@ from batbench.filtering import (
     predict_with_record,
     update,
 )
+from batbench.filtering import predict as ukf_predict
 from batbench.filtering import smooth as rts_smooth
 from batbench.model import load as load_model
 from batbench.model.rotations import quat_to_euler
@@ -196,7 +197,7 @@ class Tracker:
         self._corrections: list[_Correction] = []
         self._posteriors: dict[int, Gaussian] = {}
         self._priors: dict[int, Gaussian] = {}
-        self._records: dict[int, PredictionRecord] = {}
+        self._records: dict[int, tuple[Gaussian, PredictionRecord]] = {}  # see _record
         self._index = None          # frame index of the latest posterior
         self._init_index = None
         self._stage = "new"
@@ -466,9 +467,8 @@ class Tracker:
             raise TrackerStateError(f"frame {self.frame} is the last of the sequence")
         i = self._index + 1
         post = self._posteriors[self._index]
-        record = predict_with_record(post, self._F, self._chol_q, scheme=self.scheme)
-        self._records[self._index] = record
-        prior = record.predicted
+        # the smoother's record (gain, backward factor) is made when smooth() needs it
+        prior = ukf_predict(post, self._F, self._chol_q, scheme=self.scheme)
         self._priors[i] = prior
         uv_mean, uv_cov = self._predicted_markers(prior)
         self._arrays["predicted_uv"][i] = uv_mean
@@ -774,6 +774,20 @@ class Tracker:
                                     {"long_name": "snapped to an image corner (1) or not (0)",
                                      "units": "1"})
 
+    def _record(self, k) -> PredictionRecord:
+        """What the smoother needs of the prediction from frame position ``k`` (cached).
+
+        Made from the posterior the prediction started from; a posterior replaced since (a
+        correction) makes a new one. Its prediction equals ``_priors[k + 1]`` bit for bit: the
+        joint factorisation starts with the same QR as :func:`predict`.
+        """
+        post = self._posteriors[k]
+        cached = self._records.get(k)
+        if cached is None or cached[0] is not post:
+            cached = self._records[k] = (post, predict_with_record(
+                post, self._F, self._chol_q, scheme=self.scheme))
+        return cached[1]
+
     def smooth(self) -> xr.Dataset:
         """Unscented RTS smoothing of everything tracked since initialisation.
 
@@ -789,7 +803,7 @@ class Tracker:
             raise TrackerStateError("finish the frame (update()) before smoothing")
         idx = list(range(self._init_index, self._index + 1))
         posts = Gaussian.stack([self._posteriors[k] for k in idx])
-        records = PredictionRecord.stack([self._records[k] for k in idx[:-1]])
+        records = PredictionRecord.stack([self._record(k) for k in idx[:-1]])
         saved = {k: v.copy() for k, v in self._arrays.items()}
         with self._blas_limits():
             smoothed = rts_smooth(posts, records, constraint=self._constraint)
