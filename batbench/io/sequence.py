@@ -64,22 +64,26 @@ def write_netcdf(ds: xr.Dataset, path, *, compression: int = 4) -> None:
         raise
 
 
-def read_netcdf(path) -> xr.Dataset:
+def read_netcdf(path, *, error: type[Exception] = SequenceError,
+                what: str = "NetCDF file") -> xr.Dataset:
     """Read a NetCDF file fully into memory and close it.
 
-    Raises
-    ------
-    SequenceError
-        Naming the file when it is missing or not a readable NetCDF file.
+    Parameters
+    ----------
+    path : str or Path
+    error : exception class, default SequenceError
+        Raised, naming the file, when it is missing or not a readable NetCDF file.
+    what : str
+        What the file is, for the message ("track file", ...).
     """
     path = Path(path)
     if not path.is_file():
-        raise SequenceError(f"{path}: NetCDF file not found")
+        raise error(f"{path}: no such {what}")
     try:
         with xr.open_dataset(path, engine="netcdf4") as ds:
             return ds.load()
     except (OSError, ValueError) as exc:
-        raise SequenceError(f"{path}: not a readable NetCDF file ({exc})") from None
+        raise error(f"{path}: not a readable NetCDF file ({exc})") from None
 
 
 def write_sequence_toml(folder, *, name: str, fps: float, model: str, n_frames: int,

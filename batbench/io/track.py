@@ -7,7 +7,7 @@ from pathlib import Path
 import xarray as xr
 
 from batbench.errors import FormatError
-from batbench.io.sequence import write_netcdf
+from batbench.io.sequence import read_netcdf, write_netcdf
 
 __all__ = ["save_track", "open_track"]
 
@@ -35,12 +35,7 @@ def open_track(path) -> xr.Dataset:
         If the file is missing, not NetCDF, or lacks the track variables.
     """
     path = Path(path)
-    if not path.exists():
-        raise FormatError(f"{path}: no such track file")
-    try:
-        ds = xr.load_dataset(path, engine="netcdf4")
-    except (OSError, ValueError) as exc:
-        raise FormatError(f"{path}: not a readable NetCDF file ({exc})") from None
+    ds = read_netcdf(path, error=FormatError, what="track file")
     missing = [v for v in _REQUIRED if v not in ds]
     if missing:
         raise FormatError(f"{path}: not a batbench track (missing {', '.join(missing)})")
