@@ -262,3 +262,16 @@ def test_smoother_records_are_made_late_from_the_posteriors_used(sequence):
     t.run(stop=23, progress=False)
     np.testing.assert_array_equal(t._record(current).predicted.mean, t._priors[current + 1].mean)
     t.smooth()
+
+
+def test_open_track_names_what_is_wrong(tmp_path):
+    from batbench.errors import FormatError
+
+    with pytest.raises(FormatError, match="no such track file"):
+        open_track(tmp_path / "missing.nc")
+    (tmp_path / "text.nc").write_text("not netcdf")
+    with pytest.raises(FormatError, match="not a readable NetCDF file"):
+        open_track(tmp_path / "text.nc")
+    xr.Dataset({"x": ("t", np.arange(3.0))}).to_netcdf(tmp_path / "other.nc")
+    with pytest.raises(FormatError, match=r"not a batbench track \(missing q, joint_angle"):
+        open_track(tmp_path / "other.nc")
