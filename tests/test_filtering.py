@@ -733,3 +733,21 @@ def test_linear_transition_in_closed_form_equals_the_unscented_prediction(scheme
         LinearTransition(np.ones((2, 3)))
     with pytest.raises(InputError, match="the state has 7 entries"):
         predict(prior, LinearTransition(np.eye(3)), chol_Q)
+
+
+@pytest.mark.parametrize("noise_form", ["factor", "std"])
+def test_measured_leading_states_equal_the_kalman_filter(noise_form):
+    """A measurement of the first 2 of 4 entries, declared: exact, with a full noise factor too."""
+    p = linear_problem(17)
+    H = p["H"].copy()
+    H[:, 2:] = 0.0
+    if noise_form == "std":
+        p["chol_R"] = np.diag([0.3, 0.5, 0.7])
+    noise = p["chol_R"] if noise_form == "factor" else np.diag(p["chol_R"]).copy()
+    ukf = SquareRootUKF(lambda x: x @ p["F"].T, lambda x: x @ H.T, p["chol_Q"],
+                        measurement_noise=noise, n_measured_states=2)
+    result = ukf.filter(p["initial"], p["z"])
+    reference = kalman_filter(p["initial"].mean, p["initial"].covariance, p["F"],
+                              p["chol_Q"] @ p["chol_Q"].T, H, p["chol_R"] @ p["chol_R"].T,
+                              p["z"])
+    assert_equals_kalman(result, reference, rtol=1e-9)
