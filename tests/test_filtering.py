@@ -751,3 +751,9 @@ def test_measured_leading_states_equal_the_kalman_filter(noise_form):
                               p["chol_Q"] @ p["chol_Q"].T, H, p["chol_R"] @ p["chol_R"].T,
                               p["z"])
     assert_equals_kalman(result, reference, rtol=1e-9)
+    one = update(p["initial"], p["z"][0], lambda x: x @ H.T, noise, n_measured_states=2)
+    factor = one.chol_innovation_cov
+    used = np.isfinite(p["z"][0])
+    R = (p["chol_R"] @ p["chol_R"].T)[np.ix_(used, used)]
+    np.testing.assert_allclose(factor @ factor.T,
+                               H[used] @ p["initial"].covariance @ H[used].T + R, rtol=1e-12)
