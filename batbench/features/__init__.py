@@ -13,6 +13,8 @@ from batbench.features.corners import (
     CornerConfig,
     CornerMeasurement,
     CornerReason,
+    largest_eigenvalue_2x2,
+    mahalanobis_squared_2x2,
     refine_click,
     refine_markers,
 )
@@ -40,6 +42,8 @@ __all__ = [
     "PyramidCache",
     "build_pyramid",
     "fuse_predictions",
+    "largest_eigenvalue_2x2",
+    "mahalanobis_squared_2x2",
     "predict_flow",
     "refine_click",
     "refine_markers",

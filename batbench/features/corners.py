@@ -208,14 +208,15 @@ def _inside(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
                 & (uv[..., 1] >= -0.5) & (uv[..., 1] < h - 0.5))
 
 
-def _sym2_inv_quadratic(cov: np.ndarray, e: np.ndarray) -> np.ndarray:
+def mahalanobis_squared_2x2(cov: np.ndarray, e: np.ndarray) -> np.ndarray:
     """``eᵀ cov⁻¹ e`` for symmetric positive-definite 2x2 ``cov`` (..., 2, 2), ``e`` (..., 2)."""
     a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
     det = a * c - b * b
     return (c * e[..., 0] ** 2 - 2 * b * e[..., 0] * e[..., 1] + a * e[..., 1] ** 2) / det
 
 
-def _lambda_max(cov: np.ndarray) -> np.ndarray:
+def largest_eigenvalue_2x2(cov: np.ndarray) -> np.ndarray:
+    """Largest eigenvalue ``(...)`` of symmetric 2x2 matrices ``cov`` (..., 2, 2)."""
     a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
     return 0.5 * (a + c) + np.sqrt(0.25 * (a - c) ** 2 + b * b)
 
@@ -466,7 +467,7 @@ def refine_markers(
         bad = active[~(symmetric & definite)].tolist()
         raise InputError(f"predicted covariances of markers {bad} are not symmetric positive "
                          "semi-definite")
-    half = np.clip(np.ceil(config.window_scale * np.sqrt(_lambda_max(gate_cov))),
+    half = np.clip(np.ceil(config.window_scale * np.sqrt(largest_eigenvalue_2x2(gate_cov))),
                    config.min_half_window, config.max_half_window).astype(int)
 
     sep = config.gate if config.separation_gate is None else config.separation_gate
@@ -474,7 +475,7 @@ def refine_markers(
 
     cand = _candidates(image, uv[active], half, config)
     innovation = cand.uv - uv[active][cand.marker]
-    d2 = _sym2_inv_quadratic(gate_cov[cand.marker], innovation)
+    d2 = mahalanobis_squared_2x2(gate_cov[cand.marker], innovation)
     gated = d2 <= config.gate**2
     best = _first_per_group(cand.marker[gated], d2[gated], len(active))
     found_sub = best >= 0

@@ -57,6 +57,7 @@ from batbench.features import (
     FlowConfig,
     OpticalFlowTracker,
     fuse_predictions,
+    largest_eigenvalue_2x2,
     refine_click,
     refine_markers,
 )
@@ -388,10 +389,8 @@ class ImageEvidence:
         limit = self.config.wide_sigma
         if limit is None:
             limit = self.config.corners.max_half_window / self.config.corners.window_scale
-        a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
         with np.errstate(invalid="ignore"):
-            widest = 0.5 * (a + c) + np.sqrt(0.25 * (a - c) ** 2 + b * b)
-            return widest <= limit**2
+            return largest_eigenvalue_2x2(cov) <= limit**2
 
     def _refine(self, image, uv, cov, narrow, wide) -> CornerMeasurement:
         """Corners of the narrow predictions, then of the wide ones (see ``wide_sigma``)."""

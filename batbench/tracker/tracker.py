@@ -21,6 +21,7 @@ from tqdm.auto import tqdm
 
 from batbench import schema
 from batbench.errors import InputError
+from batbench.features import mahalanobis_squared_2x2
 from batbench.filtering import (
     Gaussian,
     LinearTransition,
@@ -520,10 +521,8 @@ class Tracker:
         d = uv - pred
         seen = np.isfinite(d).all(-1)
         maha = np.full(seen.shape, np.nan)
-        if seen.any():  # d^T cov^-1 d of 2 x 2 covariances, in closed form
-            e, a, b, c = d[seen], cov[seen, 0, 0], cov[seen, 0, 1], cov[seen, 1, 1]
-            maha[seen] = (c * e[:, 0] ** 2 - 2 * b * e[:, 0] * e[:, 1] + a * e[:, 1] ** 2) / (
-                a * c - b * b)
+        if seen.any():
+            maha[seen] = mahalanobis_squared_2x2(cov[seen], d[seen])
         gate = _chi2_quantile(1 - self.config.outlier_gate, 2)
         rejected = seen & (maha > gate)
         uv[rejected] = np.nan
