@@ -165,11 +165,6 @@ class ArticulatedModel:
         return tuple(s.name for s in self.segments)
 
     @cached_property
-    def _all_axes(self) -> np.ndarray:
-        """Joint axes of one side in ``side_dof_names`` order ``(n_side_dof, 3)``."""
-        return np.concatenate([s.axes for s in self.segments], axis=0)
-
-    @cached_property
     def default_lengths(self) -> np.ndarray:
         """Default bone lengths of one side ``(n_segment,)``, metres, scale applied."""
         return np.array([s.length for s in self.segments]) * self.scale
@@ -305,18 +300,15 @@ class ArticulatedModel:
             axes_x[..., i, :] = R[..., :, 0]
         tips = origins + axes_x * L[..., :, None]
         # right side (and any further side) = left description mirrored through x-z
-        mirror = np.array([1.0, -1.0, 1.0])
-        side_sign = np.ones((n_side, 1, 3))
-        side_sign[1:] = mirror
-        if scale is not None:
-            side_sign = side_sign * np.asarray(scale, dtype=float)[..., None, None, None]
-        origins *= side_sign
-        tips *= side_sign
+        mirror_sign = np.ones((n_side, 1, 3))
+        mirror_sign[1:] = [1.0, -1.0, 1.0]
+        point_sign = mirror_sign if scale is None else (
+            mirror_sign * np.asarray(scale, dtype=float)[..., None, None, None])
+        origins *= point_sign
+        tips *= point_sign
         if not rotations:
             return None, origins, tips
         frames = np.stack(np.broadcast_arrays(*rots), axis=-3)
-        mirror_sign = np.ones((n_side, 1, 3))
-        mirror_sign[1:] = mirror
         frames = frames * mirror_sign[..., None] * mirror_sign[..., None, :]
         return frames, origins, tips
 
