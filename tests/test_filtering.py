@@ -159,6 +159,11 @@ def test_lower_factor_from_rows_matches_dense_and_flags_singular():
     factor = lower_factor_from_rows(rows, lower_block=block)
     np.testing.assert_allclose(factor @ factor.T, rows.T @ rows + block @ block.T, rtol=1e-12)
     assert not np.triu(factor, 1).any() and np.all(np.diag(factor) > 0)
+    # the block's upper triangle is ignored, in either memory order
+    junk = block + np.triu(np.ones((4, 4)), 1)
+    for layout in (np.ascontiguousarray, np.asfortranarray):
+        np.testing.assert_array_equal(lower_factor_from_rows(rows, lower_block=layout(junk)),
+                                      factor)
     with pytest.raises(FactorizationError, match="singular") as caught:
         lower_factor_from_rows(rows[:2], step="rank two")
     assert caught.value.step == "rank two"

@@ -236,7 +236,8 @@ def lower_factor_from_rows(
     if lower_block is None:
         top = np.zeros((n_col, n_col), order="F")
     else:
-        lower = np.array(lower_block, dtype=float)  # own copy; its upper triangle is ignored
+        # own C-ordered copy (so reshape is a view), its upper triangle ignored: zeroed
+        lower = np.array(lower_block, dtype=float, order="C")
         lower.reshape(-1)[_strict_upper_flat(n_col)] = 0.0
         top = lower.T  # Fortran-ordered upper triangle
     if rows.shape[0] == 0 or n_col == 0:
