@@ -15,14 +15,14 @@ Two runs of the same frames:
 Timing is wall-clock (``time.perf_counter``); run with ``OPENBLAS_NUM_THREADS=1`` on an otherwise
 idle machine. Frame 0 (initialisation) is not timed.
 
-Measured (2-core shared machine, 239 frames, four runs): 51.6-55.4 frames/s as shipped
-(about 18.5 ms/frame), 40 serial. Per frame, serial: reading 7.4 ms (hidden by the read-ahead
-thread), optical flow 6.0 (on crops around the markers), corners 3.9, start points and fusion
-0.65; the tracker's own work 7.1 ms: predicted markers (FK and projection of 109 sigma points)
-1.7, posterior outputs 1.65, mesh visibility 1.4, update 0.7 (iterated 0.1), SR-UKF prediction
-0.45 (closed form: the transition is linear; the smoother's records are made by ``smooth()``),
-the rest 1.2 (gating, bookkeeping). Running the four cameras' flow and corner searches on two
-threads was slower (the numpy parts hold the GIL), so they run in turn.
+Measured (2-core shared machine, 239 frames, eleven runs): median 51.6 frames/s as shipped,
+48.7-55.4 (about 19.4 ms/frame), 38-40 serial. Per frame, serial: reading 7.4 ms (hidden by the
+read-ahead thread), optical flow 6.0 (on crops around the markers), corners 3.9, start points
+and fusion 0.65; the tracker's own work 7.1 ms: predicted markers (FK and projection of 109
+sigma points) 1.7, posterior outputs 1.65, mesh visibility 1.4, update 0.7 (iterated 0.1),
+SR-UKF prediction 0.45 (closed form: the transition is linear; the smoother's records are made
+by ``smooth()``), the rest 1.2 (gating, bookkeeping). Running the four cameras' flow and corner
+searches on two threads was slower (the numpy parts hold the GIL), so they run in turn.
 
 Usage: ``python benchmarks/pipeline_speed.py [--frames 240] [--sequence DIR] [--json]``; with
 ``--json`` the last line is one JSON object with ``frames_per_second``,
