@@ -13,24 +13,35 @@ initialisation are included):
   (``predict``, ``update`` and ``iterated_update``, measurement function included; the
   smoother's records are made by ``smooth()``, not timed).
 
-Usage: ``python benchmarks/marker_accuracy.py [--seeds 11 12] [--frames 240] [--json]``
+``--variants`` adds the same runs with other motion models: ``paper`` (constant velocity with
+independent acceleration noise and a weak neutral-pose prior at initialisation, as in the paper
+but with M_a diagonal) and ``pose-prior`` (the shipped pose prior, independent noise); the
+default (``shipped``) adds the within-limb correlation of the noise. ``--kinds`` adds flights of
+the seeds whose coordination differs from the training flights' (``flight_kinds.py``), to show
+what the learned prior costs when a bat moves otherwise.
+
+Usage: ``python benchmarks/marker_accuracy.py [--seeds 11 12] [--frames 240]
+[--variants shipped paper pose-prior] [--kinds "as trained" "legs shifted"] [--json]``
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from flight_kinds import KINDS, flight_of_kind
 
 import batbench.tracker.tracker as tracker_module
 from batbench.io import open_sequence
 from batbench.model import load
 from batbench.sim import SimulationConfig, simulate
-from batbench.tracker import Tracker
+from batbench.tracker import PosePrior, ProcessNoise, Tracker, TrackerConfig
 from batbench.tracker.baseline import triangulation_baseline
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "sample_flight"
@@ -62,13 +73,35 @@ def errors(ds, truth):
             "within_2sigma": float(np.nanmean(z < 2))}
 
 
-def evaluate(path):
+@functools.cache
+def baseline(path):
+    """The triangulation baseline's incomplete-frame fraction and errors on one sequence."""
+    seq = open_sequence(path)
+    model = load("bat52")
+    uv = seq.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
+    base = triangulation_baseline(model, seq.rig, uv, progress=False)
+    err = np.degrees(model.joint_angles(base.q))[:, JOINTS] - \
+        seq.truth.joint_angle.values[:, JOINTS]
+    return {"fraction_frames_incomplete": base.fraction_incomplete,
+            "rms": float(np.sqrt(np.nanmean(err**2))),
+            "worst": float(np.sqrt(np.nanmean(err**2, axis=0)).max())}
+
+
+def variant_config(name: str) -> TrackerConfig:
+    """The tracker configuration of a ``--variants`` name."""
+    independent = replace(ProcessNoise.for_model("bat52"), correlation=())
+    return {"shipped": TrackerConfig(),
+            "pose-prior": TrackerConfig(process_noise=independent),
+            "paper": TrackerConfig(pose_prior=PosePrior(), process_noise=independent)}[name]
+
+
+def evaluate(path, config=None):
     seq = open_sequence(path)
     timers = {n: _Timer(n) for n in ("ukf_predict", "update", "iterated_update")}
     for n, t in timers.items():
         setattr(tracker_module, n, t)
     try:
-        tracker = Tracker(seq)
+        tracker = Tracker(seq, config=config)
         tracker.initialize()
         start = time.perf_counter()
         tracker.run(progress=False)
@@ -77,20 +110,13 @@ def evaluate(path):
         for n, t in timers.items():
             setattr(tracker_module, n, t.inner)
     smoothed = tracker.smooth()
-    model = load("bat52")
-    uv = seq.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
-    base = triangulation_baseline(model, seq.rig, uv, progress=False)
-    base_err = np.degrees(model.joint_angles(base.q))[:, JOINTS] - \
-        seq.truth.joint_angle.values[:, JOINTS]
     n_steps = tracker.n_frames - 1
     return {
         "sequence": str(path.name if hasattr(path, "name") else path),
         "frames": tracker.n_frames,
         "filtered": errors(tracker.ds, seq.truth),
         "smoothed": errors(smoothed, seq.truth),
-        "baseline": {"fraction_frames_incomplete": base.fraction_incomplete,
-                     "rms": float(np.sqrt(np.nanmean(base_err**2))),
-                     "worst": float(np.sqrt(np.nanmean(base_err**2, axis=0)).max())},
+        "baseline": baseline(path),
         "frames_per_second": n_steps / elapsed,
         "filter_share": sum(t.total for t in timers.values()) / elapsed,
         "diverged_frames": int(tracker.ds.diverged.sum()),
@@ -103,25 +129,35 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, nargs="*", default=[11, 12])
     parser.add_argument("--frames", type=int, default=240)
     parser.add_argument("--no-sample", action="store_true")
+    parser.add_argument("--variants", nargs="*", default=["shipped"],
+                        choices=["shipped", "pose-prior", "paper"])
+    parser.add_argument("--kinds", nargs="*", default=["as trained"], choices=list(KINDS),
+                        help="kinds of flight simulated for the seeds (the sample is as trained)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        paths = [] if args.no_sample else [SAMPLE]
-        for seed in args.seeds:
-            out = Path(tmp) / f"seed{seed}"
-            simulate(out, SimulationConfig(seed=seed, n_frames=args.frames), progress=False)
-            paths.append(out)
-        for p in paths:
-            r = evaluate(p)
-            results.append(r)
-            f, s, b = r["filtered"], r["smoothed"], r["baseline"]
-            print(f"{r['sequence']:>14}: filtered {f['rms']:.2f} deg (worst {f['worst']:.2f} "
-                  f"{f['worst_joint']}), smoothed {s['rms']:.2f} (worst {s['worst']:.2f}), "
-                  f"within 2 sigma {f['within_2sigma']:.1%} / {s['within_2sigma']:.1%}; "
-                  f"baseline {b['rms']:.2f} deg, incomplete frames "
-                  f"{b['fraction_frames_incomplete']:.0%}; {r['frames_per_second']:.0f} "
-                  f"frames/s, filter {r['filter_share']:.0%} of it")
+        paths = [] if args.no_sample else [(SAMPLE, "as trained")]
+        for kind in args.kinds:
+            for seed in args.seeds:
+                out = Path(tmp) / f"seed{seed}" if kind == "as trained" else \
+                    Path(tmp) / f"seed{seed}_{kind.replace(' ', '_')}"
+                simulate(out, SimulationConfig(seed=seed, n_frames=args.frames,
+                                               flight=flight_of_kind(kind)), progress=False)
+                paths.append((out, kind))
+        for variant in args.variants:
+            for p, kind in paths:
+                r = evaluate(p, variant_config(variant))
+                r["variant"], r["kind"] = variant, kind
+                results.append(r)
+                f, s, b = r["filtered"], r["smoothed"], r["baseline"]
+                print(f"{variant:>10} {r['sequence']:>24}: filtered {f['rms']:.2f} deg "
+                      f"(worst {f['worst']:.2f} {f['worst_joint']}), smoothed {s['rms']:.2f} "
+                      f"(worst {s['worst']:.2f}), "
+                      f"within 2 sigma {f['within_2sigma']:.1%} / {s['within_2sigma']:.1%}; "
+                      f"baseline {b['rms']:.2f} deg, incomplete frames "
+                      f"{b['fraction_frames_incomplete']:.0%}; {r['frames_per_second']:.0f} "
+                      f"frames/s, filter {r['filter_share']:.0%} of it")
     summary = {
         "median_frames_per_second": float(np.median([r["frames_per_second"] for r in results])),
         "median_filter_share": float(np.median([r["filter_share"] for r in results])),

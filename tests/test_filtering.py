@@ -715,27 +715,33 @@ def test_benchmark_runs_small_and_estimates_agree_with_filterpy():
     assert summary["median_ms"] > 0 and summary["dense_median_ms"] > 0
 
 
+@pytest.mark.parametrize("with_offset", [False, True], ids=["linear", "affine"])
 @pytest.mark.parametrize("scheme", [ScaledUnscentedTransform(), ScaledUnscentedTransform(0.5)],
                          ids=["default", "negative-W0"])
-def test_linear_transition_in_closed_form_equals_the_unscented_prediction(scheme):
-    """The closed form of a LinearTransition equals the sigma-point prediction of ``x @ F.T``."""
+def test_linear_transition_in_closed_form_equals_the_unscented_prediction(scheme, with_offset):
+    """The closed form of a LinearTransition equals the sigma-point prediction of ``F x + b``."""
     rng = np.random.default_rng(31)
     n = 7
     F = np.eye(n) + 0.2 * rng.standard_normal((n, n))
+    b = rng.standard_normal(n) if with_offset else np.zeros(n)
+    step = LinearTransition(F, b if with_offset else None)
     prior = Gaussian(rng.standard_normal(n), random_factor(rng, n))
     chol_Q = random_factor(rng, n, 0.1)
-    closed = predict_with_record(prior, LinearTransition(F), chol_Q, scheme=scheme)
-    sigma_points = predict_with_record(prior, lambda x: x @ F.T, chol_Q, scheme=scheme)
+    closed = predict_with_record(prior, step, chol_Q, scheme=scheme)
+    sigma_points = predict_with_record(prior, lambda x: x @ F.T + b, chol_Q, scheme=scheme)
     for name in ("smoother_gain", "chol_backward_cov"):
         np.testing.assert_allclose(getattr(closed, name), getattr(sigma_points, name),
                                    rtol=0, atol=1e-12)
-    for got in (closed.predicted, predict(prior, LinearTransition(F), chol_Q, scheme=scheme)):
-        np.testing.assert_allclose(got.mean, prior.mean @ F.T, rtol=1e-13)
+    for got in (closed.predicted, predict(prior, step, chol_Q, scheme=scheme)):
+        np.testing.assert_allclose(got.mean, prior.mean @ F.T + b, rtol=1e-13)
+        np.testing.assert_allclose(got.mean, sigma_points.predicted.mean, rtol=0, atol=1e-12)
         np.testing.assert_allclose(got.covariance, F @ prior.covariance @ F.T + chol_Q @ chol_Q.T,
                                    rtol=1e-12)
         np.testing.assert_allclose(got.chol_cov, sigma_points.predicted.chol_cov, atol=1e-12)
     with pytest.raises(InputError, match="finite square matrix"):
         LinearTransition(np.ones((2, 3)))
+    with pytest.raises(InputError, match="offset must be finite with shape"):
+        LinearTransition(np.eye(3), np.zeros(2))
     with pytest.raises(InputError, match="the state has 7 entries"):
         predict(prior, LinearTransition(np.eye(3)), chol_Q)
 

@@ -97,6 +97,27 @@ def test_unclicked_joint_keeps_the_prior_spread(scene):
     assert np.sqrt(fit.cov[i, i]) == pytest.approx(0.8, rel=0.05)
 
 
+def test_unclicked_joint_takes_a_pose_prior_mean_and_spread(scene):
+    """Per-joint prior: a joint the clicks do not see ends at the prior's mean with its spread."""
+    rig, q, scale, uv = scene
+    partial = uv.copy()
+    partial[:, MODEL.marker_names.index("left_thumb")] = np.nan
+    mean = np.zeros(MODEL.n_q - 7)
+    std = np.full(MODEL.n_q - 7, 1.0)
+    j = MODEL.dof_index("left_thumb_flexion") - 7
+    mean[j], std[j] = 0.3, 0.05
+    fit = fit_initial_pose(MODEL, rig, partial, np.ones(uv.shape[:2]), allow_unobserved=True,
+                           joint_prior_mean=mean, joint_prior_std=std)
+    assert fit.q[7 + j] == pytest.approx(0.3, abs=1e-3)
+    assert np.sqrt(fit.cov[7 + j, 7 + j]) == pytest.approx(0.05, rel=0.05)
+    # joints the clicks determine are not dragged to the prior (the thumb's two are unclicked)
+    others = np.abs(fit.q[7:] - q[7:])
+    others[[j, MODEL.dof_index("left_thumb_abduction") - 7]] = 0
+    assert np.max(np.degrees(others)) < 1.0
+    with pytest.raises(InitializationError, match="positive standard deviations"):
+        fit_initial_pose(MODEL, rig, uv, np.ones(uv.shape[:2]), joint_prior_std=0.0)
+
+
 def test_click_errors_are_specific(scene):
     rig, q, scale, uv = scene
     sigma = np.ones(uv.shape[:2])

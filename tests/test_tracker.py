@@ -60,8 +60,10 @@ def test_marker_mode_tracks_every_frame_accurately(tracked, sequence):
     assert bool(ds.q.notnull().all())
     rms_filter, err = rms_error(ds, truth)
     rms_smooth, _ = rms_error(smoothed, truth)
-    assert rms_filter < 1.5, rms_filter
-    assert rms_smooth < rms_filter
+    # the targets (filter <= 1 deg, worst joint <= 2.5, smoother <= 0.7) on a short flight
+    assert rms_filter < 1.0, rms_filter
+    assert np.sqrt(np.nanmean(err**2, axis=0)).max() < 2.5
+    assert rms_smooth < min(rms_filter, 0.7)
     # honest uncertainty: the truth inside +-2 sigma for most (frame, joint)
     z = np.abs(err / ds.joint_angle_std.values[10:, WING_AND_LEG])
     assert 0.85 < np.mean(z < 2) < 0.995

@@ -275,10 +275,10 @@ def _apply_constraint(constraint: Constraint | None, gaussian: Gaussian) -> Gaus
 
 @dataclass(frozen=True)
 class LinearTransition:
-    """A linear transition ``x -> F x``, callable on batches like any transition.
+    """An affine transition ``x -> F x + b``, callable on batches like any transition.
 
     :func:`predict` and :func:`predict_with_record` recognise it and propagate the prior in
-    closed form: the unscented transform of a linear map is exact (``F P F^T``, cross-covariance
+    closed form: the unscented transform of an affine map is exact (``F P F^T``, cross-covariance
     ``P F^T``) whatever the sigma points, so the ``n`` columns of ``F S`` replace the
     ``2 n + 1`` propagated points, with the same result and half the work.
 
@@ -286,6 +286,9 @@ class LinearTransition:
     ----------
     matrix : (n_x, n_x) array_like
         ``F``.
+    offset : (n_x,) array_like, optional
+        ``b`` (default zero), e.g. the pull of a mean-reverting model towards its mean ``m``,
+        ``b = (I - F) m``.
 
     Examples
     --------
@@ -295,6 +298,7 @@ class LinearTransition:
     """
 
     matrix: np.ndarray
+    offset: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         matrix = np.array(self.matrix, dtype=float)
@@ -304,9 +308,23 @@ class LinearTransition:
                              f"shape {matrix.shape}.")
         matrix.flags.writeable = False
         object.__setattr__(self, "matrix", matrix)
+        if self.offset is not None:
+            offset = np.array(self.offset, dtype=float)
+            if offset.shape != matrix.shape[:1] or not np.all(np.isfinite(offset)):
+                raise InputError(f"LinearTransition's offset must be finite with shape "
+                                 f"({matrix.shape[0]},) like the matrix's rows; got "
+                                 f"{offset.shape}.")
+            offset.flags.writeable = False
+            object.__setattr__(self, "offset", offset)
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
-        return np.asarray(points, dtype=float) @ self.matrix.T
+        out = np.asarray(points, dtype=float) @ self.matrix.T
+        return out if self.offset is None else out + self.offset
+
+    def mean_of(self, x: np.ndarray) -> np.ndarray:
+        """``F x + b`` of one state ``(n_x,)``."""
+        out = self.matrix @ x
+        return out if self.offset is None else out + self.offset
 
 
 @dataclass(frozen=True)
@@ -335,7 +353,7 @@ def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Pro
             raise InputError(f"{step}: the LinearTransition is {transition.matrix.shape} but "
                              f"the state has {n_x} entries.")
         factor_rows = np.ascontiguousarray(prior.chol_cov.T)  # row j = S[:, j]
-        return _Propagation(mean=transition.matrix @ prior.mean,
+        return _Propagation(mean=transition.mean_of(prior.mean),
                             deviations=factor_rows @ transition.matrix.T,
                             inputs=factor_rows, input_mean=None, weights=np.ones(n_x))
     if augmented_noise_chol is None:

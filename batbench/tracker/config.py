@@ -7,11 +7,12 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 
+import numpy as np
 import tomli_w
 
 from batbench.errors import InputError
 
-__all__ = ["TrackerConfig", "ProcessNoise", "DOF_GROUPS", "dof_group"]
+__all__ = ["TrackerConfig", "ProcessNoise", "PosePrior", "DOF_GROUPS", "dof_group"]
 
 # Joint-name fragments -> process-noise group, checked in order.
 DOF_GROUPS = (
@@ -34,6 +35,18 @@ def dof_group(name: str) -> str:
     return "other"
 
 
+def _side_free(name: str) -> str | None:
+    """``"left_hip_rotation"`` -> ``"hip_rotation"``; None for names without a side."""
+    return name.split("_", 1)[1] if name.startswith(("left_", "right_")) else None
+
+
+def _lookup(table: dict, name: str):
+    """An entry of ``table`` for ``name``: its own, else its side-free name's, else None."""
+    if name in table:
+        return table[name]
+    return table.get(_side_free(name))
+
+
 @dataclass(frozen=True)
 class ProcessNoise:
     """Acceleration noise per group of DOF (paper eq. 7), as a continuous white-noise density.
@@ -41,10 +54,14 @@ class ProcessNoise:
     Each value ``sigma`` is the square root of the spectral density of the acceleration: over one
     step ``dt`` the velocity variance grows by ``sigma**2 * dt``. ``per_dof`` holds
     ``(name, sigma)`` pairs that override the group value for one entry; a name without side
-    prefix (``"hip_rotation"``) applies to both sides. Units: m s^-1.5 for the body
+    prefix (``"hip_rotation"``) applies to both sides. ``correlation`` holds ``(name, name, r)``
+    triples, the off-diagonal part of the paper's acceleration covariance M_a: the default
+    correlates the joints of one limb (each wing, each leg), estimated from the same flights and
+    shrunk towards independence (see :meth:`correlation_matrix` and
+    ``benchmarks/estimate_motion_prior.py``). Units: m s^-1.5 for the body
     position, s^-1.5 for quaternion entries, rad s^-1.5 for joint angles. The defaults were
     estimated with :func:`batbench.tracker.estimate_process_noise` from simulated flights of
-    seeds other than the ones tests use (see ``benchmarks/estimate_process_noise.py``), rounded up.
+    seeds other than the ones tests use (see ``benchmarks/estimate_motion_prior.py``), rounded up.
     """
 
     body_position: float = 3.0
@@ -58,6 +75,7 @@ class ProcessNoise:
     other: float = 300.0
     scale: float = 1e-4          # the size factor: a near-constant state (random walk, s^-0.5)
     per_dof: tuple[tuple[str, float], ...] = ()
+    correlation: tuple[tuple[str, str, float], ...] = ()
 
     @classmethod
     def for_model(cls, name: str) -> ProcessNoise:
@@ -66,17 +84,116 @@ class ProcessNoise:
         if not path.is_file():
             return cls()
         data = tomllib.loads(path.read_text())
-        return cls(per_dof=tuple((k, float(v)) for k, v in data["per_dof"].items()))
+        pairs = data.get("correlation", {}).get("pairs", [])
+        return cls(per_dof=tuple((k, float(v)) for k, v in data["per_dof"].items()),
+                   correlation=tuple((a, b, float(r)) for a, b, r in pairs))
+
+    def correlation_matrix(self, dof_names) -> np.ndarray:
+        """Correlation ``(n_q, n_q)`` of the acceleration noise of the pose entries.
+
+        A pair of side-free names (``("hip_flexion", "knee_flexion", r)``) correlates the two
+        entries of the same side, on both sides; a pair of full names just those two entries.
+        Pairs not listed are independent.
+
+        Raises
+        ------
+        InputError
+            If a pair names an entry the model does not have, or a correlation outside (-1, 1).
+        """
+        names = list(dof_names)
+        index = {n: i for i, n in enumerate(names)}
+        C = np.eye(len(names))
+        for a, b, r in self.correlation:
+            if not -1 < r < 1:
+                raise InputError(f"process-noise correlation of {a} and {b} must lie in (-1, 1); "
+                                 f"got {r}")
+            if a in index and b in index:
+                rows = [(index[a], index[b])]
+            else:
+                rows = [(index[f"{side}_{a}"], index[f"{side}_{b}"]) for side in ("left", "right")
+                        if f"{side}_{a}" in index and f"{side}_{b}" in index]
+            if not rows:
+                raise InputError(f"the process-noise correlation pairs {a} with {b}, which the "
+                                 f"model does not have (on one side)")
+            for i, j in rows:
+                C[i, j] = C[j, i] = r
+        return C
 
     def for_dof(self, name: str) -> float:
         """Noise level of one pose entry: its own value in ``per_dof`` or its group's."""
-        own = dict(self.per_dof)
-        if name in own:
-            return float(own[name])
-        side_free = name.split("_", 1)[1] if name.startswith(("left_", "right_")) else None
-        if side_free in own:
-            return float(own[side_free])
-        return getattr(self, dof_group(name))
+        own = _lookup(dict(self.per_dof), name)
+        return getattr(self, dof_group(name)) if own is None else float(own)
+
+
+@dataclass(frozen=True)
+class PosePrior:
+    """The animal's typical posture: mean and spread of its joint angles and their rates.
+
+    The tracker uses it twice. At initialisation it is the prior of the constrained fit (eq. 2)
+    in place of the neutral pose with ``joint_prior_std``, so that a joint the clicks barely
+    determine (a hip's rotation under a straight knee) starts from a typical value with an
+    honest spread instead of wherever the fit slid. In the dynamics (``revert_to_prior``, with
+    constant velocity) each joint it names follows a critically damped mean-reverting model
+    whose stationary spread is ``std_deg`` (:func:`batbench.tracker.dynamics.reversion_frequency`):
+    a joint the cameras barely see drifts back to its typical range instead of wandering, and
+    one they see well is decided by the data as before (the pull is weak against them). The
+    rate's spread is the prior of the joint's rate at initialisation, in place of
+    ``initial_velocity_std`` (a single click frame says nothing about how fast joints move).
+
+    The shipped prior of ``bat52`` was estimated from simulated flights of training seeds (see
+    ``benchmarks/estimate_motion_prior.py``); for real animals estimate one from your own tracked
+    flights with :func:`batbench.tracker.estimate_pose_prior` (the paper estimated its motion
+    model from 135 tracked flights the same way). ``PosePrior()`` (empty) is the paper's model.
+
+    Attributes
+    ----------
+    per_dof : tuple of (str, float, float, float)
+        ``(joint, mean_deg, std_deg, rate_std_deg_per_s)``; a name without side prefix applies
+        to both sides.
+    """
+
+    per_dof: tuple[tuple[str, float, float, float], ...] = ()
+
+    def __post_init__(self):
+        for entry in self.per_dof:
+            if len(entry) != 4 or not (np.isfinite(entry[1]) and entry[2] > 0 and entry[3] > 0):
+                raise InputError(f"PosePrior entries are (joint, mean_deg, std_deg, "
+                                 f"rate_std_deg_per_s) with a finite mean and positive spreads; "
+                                 f"got {entry!r}")
+
+    @classmethod
+    def for_model(cls, name: str) -> PosePrior:
+        """The prior shipped for a model (``pose_prior_<name>.toml``), or none (empty)."""
+        path = resources.files("batbench.tracker").joinpath(f"pose_prior_{name}.toml")
+        if not path.is_file():
+            return cls()
+        data = tomllib.loads(path.read_text())
+        return cls.from_dict(data["per_dof"])
+
+    @classmethod
+    def from_dict(cls, table: dict) -> PosePrior:
+        """From ``{joint: [mean_deg, std_deg, rate_std_deg_per_s]}`` (the TOML form)."""
+        return cls(per_dof=tuple((k, *map(float, v)) for k, v in table.items()))
+
+    def to_dict(self) -> dict:
+        return {name: list(values) for name, *values in self.per_dof}
+
+    def arrays(self, joint_names):
+        """Mean, std (radians) and rate std (rad/s) of each joint, NaN where the prior names none.
+
+        Raises
+        ------
+        InputError
+            If an entry names no joint of ``joint_names`` (a typo would silently do nothing).
+        """
+        table = {name: values for name, *values in self.per_dof}
+        known = set(joint_names) | {_side_free(n) for n in joint_names}
+        unknown = sorted(set(table) - known)
+        if unknown:
+            raise InputError(f"the pose prior names joints the model does not have: "
+                             f"{', '.join(unknown)}; joints are {', '.join(joint_names)}")
+        found = [_lookup(table, n) or (np.nan,) * 3 for n in joint_names]
+        return np.radians(np.array(found, dtype=float).reshape(-1, 3)).T
 
 
 @dataclass(frozen=True)
@@ -97,11 +214,19 @@ class TrackerConfig:
         Standard deviation of an initialisation click without its own sigma (px).
     correction_sigma_px : float
         Standard deviation of a user correction without its own sigma (px).
+    pose_prior : PosePrior, optional
+        Typical posture (see :class:`PosePrior`); None (default) takes the one shipped for the
+        tracker's model, and the tracker's ``config`` then holds it.
+    revert_to_prior : bool
+        Joints the pose prior names follow its mean-reverting model (constant velocity only;
+        with constant acceleration only the initialisation uses the prior).
     joint_prior_std : float
-        Prior standard deviation (rad) of joint angles at initialisation.
+        Prior standard deviation (rad) about the neutral pose at initialisation, for joints the
+        pose prior does not name.
     initial_velocity_std : tuple of float
         Prior standard deviation of the velocities at initialisation: (body position m/s,
-        quaternion 1/s, joint angles rad/s).
+        quaternion 1/s, joint angles rad/s). Mean-reverting joints start from their model's
+        stationary spread of the rate instead.
     occlusion : {"drop", "keep"}
         ``"drop"``: markers the mesh predicts hidden are not measured (paper §3.4).
     outlier_gate : float
@@ -148,6 +273,8 @@ class TrackerConfig:
     marker_sigma_px: float = 0.5
     click_sigma_px: float = 1.5
     correction_sigma_px: float = 1.0
+    pose_prior: PosePrior | None = None
+    revert_to_prior: bool = True
     joint_prior_std: float = 1.0
     initial_velocity_std: tuple[float, float, float] = (3.0, 10.0, 30.0)
     occlusion: str = "drop"
@@ -179,6 +306,11 @@ class TrackerConfig:
         data = dataclasses.asdict(self)
         data["initial_velocity_std"] = list(self.initial_velocity_std)
         data["process_noise"]["per_dof"] = dict(self.process_noise.per_dof)
+        data["process_noise"]["correlation"] = [list(c) for c in self.process_noise.correlation]
+        if self.pose_prior is None:
+            del data["pose_prior"]        # TOML has no None: absent means "the model's"
+        else:
+            data["pose_prior"] = {"per_dof": self.pose_prior.to_dict()}
         return tomli_w.dumps(data)
 
     @classmethod
@@ -186,7 +318,10 @@ class TrackerConfig:
         data = tomllib.loads(text)
         noise = dict(data.pop("process_noise", {}))
         noise["per_dof"] = tuple(noise.get("per_dof", {}).items())
+        noise["correlation"] = tuple(tuple(c) for c in noise.get("correlation", []))
         noise = ProcessNoise(**noise)
+        if "pose_prior" in data:
+            data["pose_prior"] = PosePrior.from_dict(data["pose_prior"].get("per_dof", {}))
         if "initial_velocity_std" in data:
             data["initial_velocity_std"] = tuple(data["initial_velocity_std"])
         return cls(process_noise=noise, **data)

@@ -13,11 +13,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import expm
 
+from batbench.errors import InputError
 from batbench.filtering import Gaussian
 
 __all__ = ["StateLayout", "transition_matrix", "chol_process_noise", "PoseConstraint",
-           "estimate_process_noise"]
+           "estimate_process_noise", "estimate_noise_correlation", "estimate_pose_prior",
+           "reversion_frequency",
+           "stationary_rate_std"]
 
 
 @dataclass(frozen=True)
@@ -80,8 +84,111 @@ class StateLayout:
         return x[..., self.scale_index] if self.has_scale else None
 
 
-def transition_matrix(layout: StateLayout, dt: float) -> np.ndarray:
-    """Linear transition ``F (n_state, n_state)`` of the constant-velocity/acceleration model."""
+def reversion_frequency(sigma_accel, stationary_std):
+    """Natural frequency (rad/s) of a critically damped joint with the given stationary spread.
+
+    The mean-reverting model of a joint angle ``q`` about its typical value ``m`` is the
+    critically damped oscillator driven by white-noise acceleration of density ``s**2``::
+
+        d2q/dt2 = -w**2 (q - m) - 2 w dq/dt + s * white noise
+
+    Its stationary variance is ``s**2 / (4 w**3)``; this solves that for ``w``. As ``w -> 0`` it
+    becomes the constant-velocity model of eq. 7, whose variance grows without bound.
+
+    Parameters
+    ----------
+    sigma_accel : array_like
+        ``s``, acceleration-noise density (rad s^-1.5), as in :class:`ProcessNoise`.
+    stationary_std : array_like
+        Spread of the joint about its typical value (rad).
+    """
+    s, sd = np.asarray(sigma_accel, float), np.asarray(stationary_std, float)
+    return np.cbrt(s**2 / (4.0 * sd**2))
+
+
+def stationary_rate_std(sigma_accel, frequency):
+    """Stationary standard deviation of the rate ``dq/dt`` of that model, ``s / (2 sqrt(w))``."""
+    return np.asarray(sigma_accel, float) / (2.0 * np.sqrt(np.asarray(frequency, float)))
+
+
+def _check_reversion(layout, reversion):
+    if reversion is None:
+        return None
+    w = np.asarray(reversion, float)
+    if w.shape != (layout.n_q,) or not np.all(np.isfinite(w) & (w >= 0)):
+        raise InputError(f"reversion must hold one finite frequency >= 0 (rad/s) per pose entry, "
+                         f"shape ({layout.n_q},); got shape {w.shape}")
+    if layout.order != 1 and np.any(w > 0):
+        raise InputError("mean reversion is defined for the constant-velocity model only; use "
+                         "dynamics='constant_velocity' or TrackerConfig(revert_to_prior=False)")
+    return w if np.any(w > 0) else None
+
+
+def _check_correlation(layout, correlation):
+    if correlation is None:
+        return None
+    C = np.asarray(correlation, float)
+    if C.shape != (layout.n_q, layout.n_q) or not np.allclose(C, C.T) or not np.allclose(
+            np.diag(C), 1.0):
+        raise InputError(f"the acceleration-noise correlation must be a symmetric "
+                         f"({layout.n_q}, {layout.n_q}) matrix with a unit diagonal; got shape "
+                         f"{C.shape}")
+    try:
+        np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        raise InputError("the acceleration-noise correlation is not positive definite; shrink "
+                         "it towards the identity (estimate_process_noise's shrinkage)") from None
+    return None if np.array_equal(C, np.eye(layout.n_q)) else C
+
+
+def _discretize(layout, dt, sigma, scale_sigma, reversion, correlation):
+    """Exact ``F`` and ``Q`` of the continuous model, by Van Loan's matrix exponential.
+
+    The model is ``dx/dt = A x + white noise`` of density ``D``: each pose entry integrates its
+    rate (and the rate its acceleration), mean-reverting entries are pulled back by
+    ``-w^2 q - 2 w dq/dt``, and the noise drives the highest derivative with density
+    ``diag(s) C diag(s)`` (``C`` the correlation) and the size factor as a random walk.
+    """
+    n, N = layout.n_q, layout.n_state
+    idx = np.arange(n)
+    q, v = idx, layout.velocity.start + idx
+    A = np.zeros((N, N))
+    A[q, v] = 1.0
+    top = v
+    if layout.order == 2:
+        acc = layout.acceleration.start + idx
+        A[v, acc] = 1.0
+        top = acc
+    if reversion is not None:
+        A[v, q] = -reversion**2
+        A[v, v] = -2.0 * reversion
+    s = np.asarray(sigma, float)
+    density = np.outer(s, s) * (np.eye(n) if correlation is None else correlation)
+    D = np.zeros((N, N))
+    D[np.ix_(top, top)] = density
+    if layout.has_scale:
+        D[layout.scale_index, layout.scale_index] = scale_sigma**2
+    M = np.zeros((2 * N, 2 * N))
+    M[:N, :N] = -A
+    M[:N, N:] = D
+    M[N:, N:] = A.T
+    E = expm(M * dt)
+    F = E[N:, N:].T
+    Q = F @ E[:N, N:]
+    return F, 0.5 * (Q + Q.T)
+
+
+def transition_matrix(layout: StateLayout, dt: float, reversion=None) -> np.ndarray:
+    """Linear transition ``F (n_state, n_state)`` of the constant-velocity/acceleration model.
+
+    With ``reversion (n_q,)`` (rad/s, 0 = none) the entries with a positive frequency follow the
+    critically damped mean-reverting model of :func:`reversion_frequency` instead (exact
+    discretisation); the pull towards the typical value ``m`` is the offset ``(I - F) m`` of the
+    affine transition.
+    """
+    w = _check_reversion(layout, reversion)
+    if w is not None:
+        return _discretize(layout, dt, np.zeros(layout.n_q), 0.0, w, None)[0]
     n = layout.n_q
     q, v, a = layout.q, layout.velocity, layout.acceleration
     F = np.eye(layout.n_state)
@@ -92,12 +199,15 @@ def transition_matrix(layout: StateLayout, dt: float) -> np.ndarray:
     return F
 
 
-def chol_process_noise(layout: StateLayout, dt: float, sigma_per_dof, scale_sigma=0.0):
+def chol_process_noise(layout: StateLayout, dt: float, sigma_per_dof, scale_sigma=0.0, *,
+                       reversion=None, correlation=None):
     """Lower factor of the process noise of continuous white noise on the highest derivative.
 
     For constant velocity and one DOF with density ``s**2`` the covariance of (q, v) over ``dt``
     is ``s**2 [[dt^3/3, dt^2/2], [dt^2/2, dt]]``; its Cholesky factor is written in closed form.
     The constant-acceleration model uses the 3x3 analogue (factored numerically: it is tiny).
+    With mean reversion or correlated noise the covariance is the exact discretisation of the
+    continuous model (Van Loan), factored by Cholesky.
 
     Parameters
     ----------
@@ -108,12 +218,23 @@ def chol_process_noise(layout: StateLayout, dt: float, sigma_per_dof, scale_sigm
         Square root of the acceleration (or jerk) density of each pose entry.
     scale_sigma : float
         Random-walk density of the size factor, per sqrt(second).
+    reversion : (n_q,) array_like, optional
+        Natural frequencies (rad/s) of mean-reverting entries, 0 for none (see
+        :func:`transition_matrix`).
+    correlation : (n_q, n_q) array_like, optional
+        Correlation of the pose entries' acceleration noise (the off-diagonal part of the
+        paper's covariance M_a); default independent.
 
     Returns
     -------
     (n_state, n_state) ndarray
     """
     s = np.asarray(sigma_per_dof, dtype=float)
+    w = _check_reversion(layout, reversion)
+    C = _check_correlation(layout, correlation)
+    if w is not None or C is not None:
+        Q = _discretize(layout, dt, s, scale_sigma, w, C)[1]
+        return np.linalg.cholesky(Q)
     L = np.zeros((layout.n_state, layout.n_state))
     idx = np.arange(layout.n_q)
     q, v = idx, layout.velocity.start + idx  # rows (and columns) of pose and rate entries
@@ -227,3 +348,95 @@ def estimate_process_noise(q_tracks, fps, dof_names, *, groups=True):
     for name, value in zip(dof_names, s, strict=True):
         out.setdefault(dof_group(name), []).append(value)
     return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in out.items()}
+
+
+def limb_of(name: str) -> str | None:
+    """``"wing"`` or ``"leg"`` for a joint of bat52's groups, None for the body."""
+    from batbench.tracker.config import dof_group
+
+    group = dof_group(name)
+    if group in ("shoulder", "elbow", "wrist", "thumb", "digits"):
+        return "wing"
+    return "leg" if group == "legs" else None
+
+
+def estimate_noise_correlation(q_tracks, dof_names, *, shrinkage=0.3, limb=limb_of):
+    """Estimate the correlation of the acceleration noise within each limb from tracked flights.
+
+    The off-diagonal part of the paper's M_a: the correlation of the second differences of the
+    joint angles of one limb, left and right pooled (a left wing and a right wing are two samples
+    of one wing), shrunk towards independence, ``(1 - shrinkage) R + shrinkage I``. Only joints
+    of the same limb are paired: joint angles are relative to the body, so their coordination
+    does not depend on the heading, while the body's own entries (world position, quaternion)
+    and the timing between wings and legs vary between flights.
+
+    Parameters
+    ----------
+    q_tracks : sequence of (n_frame, n_q) array_like
+        Tracked (or simulated) poses; frames with NaN are skipped.
+    dof_names : sequence of str
+        Side joints are named ``left_*`` / ``right_*``.
+    shrinkage : float
+        Weight of the identity, in (0, 1]; 1 gives independent noise.
+    limb : callable
+        Limb of a side-free joint name, or None to leave it uncorrelated.
+
+    Returns
+    -------
+    tuple of (str, str, float)
+        Side-free pairs for :class:`ProcessNoise` ``correlation``; pairs of a joint that does not
+        move are left out.
+    """
+    if not 0 < shrinkage <= 1:
+        raise InputError(f"shrinkage must lie in (0, 1]; got {shrinkage}")
+    d2 = np.concatenate([np.diff(np.asarray(q, float), n=2, axis=0) for q in q_tracks])
+    d2 = d2[np.isfinite(d2).all(axis=1)]
+    names = list(dof_names)
+    limbs: dict[str, list[str]] = {}
+    for n in names:
+        if n.startswith("left_") and f"right_{n[5:]}" in names and limb(n[5:]):
+            limbs.setdefault(limb(n[5:]), []).append(n[5:])
+    pairs = []
+    for joints in limbs.values():
+        samples = np.concatenate([d2[:, [names.index(f"{side}_{j}") for j in joints]]
+                                  for side in ("left", "right")])
+        moving = samples.std(axis=0) > 0
+        R = np.corrcoef(samples[:, moving].T)
+        kept = [j for j, m in zip(joints, moving, strict=True) if m]
+        for a in range(len(kept)):
+            for b in range(a + 1, len(kept)):
+                pairs.append((kept[a], kept[b], float((1 - shrinkage) * R[a, b])))
+    return tuple(pairs)
+
+
+def estimate_pose_prior(q_tracks, dof_names, fps, *, margin=1.0, floor_deg=0.0,
+                        rate_floor_deg_per_s=0.0):
+    """Estimate the typical posture (mean and spread of each joint angle and of its rate).
+
+    Parameters
+    ----------
+    q_tracks : sequence of (n_frame, n_q) array_like
+        Tracked (or simulated) poses, radians for joints; NaN frames are skipped.
+    dof_names : sequence of str
+        Names of the pose entries; the first 7 (body position and quaternion) get no prior.
+    fps : float
+        Frame rate of the tracks, frames per second (rates are first differences times it).
+    margin : float
+        Factor on both spreads (the prior should be wider than the flights it came from).
+    floor_deg, rate_floor_deg_per_s : float
+        Least spreads, degrees and degrees per second (for joints the flights barely move).
+
+    Returns
+    -------
+    dict
+        ``{joint: (mean_deg, std_deg, rate_std_deg_per_s)}``, ready for :class:`PosePrior`.
+    """
+    tracks = [np.asarray(t, float)[:, 7:] for t in q_tracks]
+    q = np.concatenate(tracks, axis=0)
+    rate = np.concatenate([np.diff(t, axis=0) * fps for t in tracks], axis=0)
+    mean = np.degrees(np.nanmean(q, axis=0))
+    std = np.maximum(margin * np.degrees(np.nanstd(q, axis=0)), floor_deg)
+    rate_std = np.maximum(margin * np.degrees(np.sqrt(np.nanmean(rate**2, axis=0))),
+                          rate_floor_deg_per_s)
+    return {n: (float(m), float(s), float(r))
+            for n, m, s, r in zip(dof_names[7:], mean, std, rate_std, strict=True)}

@@ -201,8 +201,8 @@ def _fd_jacobian(fun, x, step):
 
 
 def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_std=1.0,
-                     scale_prior_std=0.2, q_guess=None, allow_unobserved=False,
-                     max_epipolar_sigma=8.0) -> InitialFit:
+                     joint_prior_mean=0.0, scale_prior_std=0.2, q_guess=None,
+                     allow_unobserved=False, max_epipolar_sigma=8.0) -> InitialFit:
     """Fit the model to clicks and propagate their covariance (paper eq. 2–6).
 
     Parameters
@@ -216,8 +216,11 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
         Click standard deviation, pixels (the diagonal of M_x).
     estimate_scale : bool
         Fit an overall size factor of the animal as well (default True).
-    joint_prior_std : float
-        Standard deviation (rad) of the weak prior on every joint angle about the neutral pose.
+    joint_prior_std : float or (n_q - 7,) array_like
+        Standard deviation (rad) of the prior on each joint angle (weak by default).
+    joint_prior_mean : float or (n_q - 7,) array_like
+        Its mean (rad; default the neutral pose), e.g. a :class:`PosePrior`'s typical posture.
+        Without ``q_guess`` the fit starts the joints there.
     scale_prior_std : float
         Standard deviation of the prior on the scale about 1.
     q_guess : (n_q,) array_like, optional
@@ -241,7 +244,12 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     xyz_tri = triangulate(rig, uv)                                     # (M, 3), NaN if < 2 views
     n_joint = model.n_q - 7
 
-    # ---- starting pose: body by Kabsch on the body-rigid markers, joints neutral
+    # ---- starting pose: body by Kabsch on the body-rigid markers, joints at the prior's mean
+    prior_std = np.broadcast_to(np.asarray(joint_prior_std, dtype=float), (n_joint,))
+    prior_mean = np.broadcast_to(np.asarray(joint_prior_mean, dtype=float), (n_joint,))
+    if not (np.all(prior_std > 0) and np.all(np.isfinite(prior_mean))):
+        raise InitializationError("the joint prior needs positive standard deviations and "
+                                  "finite means")
     if q_guess is None:
         q0 = body_pose_from_points(model, xyz_tri)
         if q0 is None:
@@ -252,6 +260,7 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
                 "body_rear, left_shoulder, right_shoulder must be clicked in two or more cameras; "
                 f"missing: {', '.join(missing)} (views: "
                 + ", ".join(f"{names[i]}={views[i]}" for i in rigid) + ")")
+        q0[7:] = prior_mean
     else:
         q0 = model.normalize(np.asarray(q_guess, dtype=float))
 
@@ -261,7 +270,6 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     if estimate_scale:
         lo, hi = np.append(lo, 0.5), np.append(hi, 2.0)
         p0 = np.append(p0, 1.0)
-    prior_std = np.full(n_joint, joint_prior_std)
 
     def unpack(p):
         q = _params_to_q(model, p, q0)
@@ -271,7 +279,7 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     def residual_3d(p):                                               # (k, n) -> (k, m)
         q, s = unpack(p)
         diff = model.marker_positions(q, scale=s)[..., views >= 2, :] - xyz_tri[views >= 2]
-        prior = p[..., 6:6 + n_joint] / prior_std * 1e-3              # keeps free joints tame
+        prior = (p[..., 6:6 + n_joint] - prior_mean) / prior_std * 1e-3  # keeps free joints tame
         return np.concatenate([diff.reshape(*p.shape[:-1], -1), prior], axis=-1)
 
     w = (1.0 / sigma)[clicked]
@@ -280,7 +288,7 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
         q, s = unpack(p)
         proj = _project_markers(model, rig, q, s)[..., clicked, :]
         r = ((proj - uv[clicked]) * w[:, None]).reshape(*p.shape[:-1], -1)
-        prior = [p[..., 6:6 + n_joint] / prior_std]
+        prior = [(p[..., 6:6 + n_joint] - prior_mean) / prior_std]
         if estimate_scale:
             prior.append(((p[..., -1] - 1.0) / scale_prior_std)[..., None])
         return np.concatenate([r, *prior], axis=-1)
@@ -319,7 +327,7 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     grad_c = np.zeros(n_q + 1)
     grad_c[3:7] = 2 * q_star[3:7]
     r_all = np.concatenate([(proj_pose(pose[None])[0] - uv[clicked].ravel()),
-                            (pose[7:n_q] - 0.0), [s_star - 1.0]])
+                            (pose[7:n_q] - prior_mean), [s_star - 1.0]])
     grad_e = 2 * (J_all.T * W) @ r_all
     lam = -(grad_c @ grad_e) / (grad_c @ grad_c)
     H[3:7, 3:7] += 2 * lam * np.eye(4)                                # λ ∂²C/∂q²

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import xarray as xr
@@ -36,11 +36,12 @@ from batbench.filtering import smooth as rts_smooth
 from batbench.model import load as load_model
 from batbench.model.rotations import quat_to_euler
 from batbench.schema import Source
-from batbench.tracker.config import TrackerConfig
+from batbench.tracker.config import PosePrior, TrackerConfig
 from batbench.tracker.dynamics import (
     PoseConstraint,
     StateLayout,
     chol_process_noise,
+    reversion_frequency,
     transition_matrix,
 )
 from batbench.tracker.initialize import InitializationError, fit_initial_pose
@@ -183,10 +184,9 @@ class Tracker:
         self._h = _MeasurementModel(self.model, self.rig, self.layout,
                                     limits=self.model.limits if self.config.enforce_limits
                                     else None)
-        self._F = LinearTransition(transition_matrix(self.layout, self.dt))  # eq. 7
-        sig = [self.config.process_noise.for_dof(n) for n in self.model.dof_names]
-        self._chol_q = chol_process_noise(self.layout, self.dt, sig,
-                                          self.config.process_noise.scale)
+        if self.config.pose_prior is None:
+            self.config = replace(self.config, pose_prior=PosePrior.for_model(self.model.name))
+        self._set_dynamics()
         limits = self.model.limits if self.config.enforce_limits else None
         self._constraint = PoseConstraint(
             self.layout, lower=None if limits is None else limits[:, 0],
@@ -208,6 +208,33 @@ class Tracker:
         self._blas_depth = 0
 
     # ------------------------------------------------------------------ set-up
+    def _set_dynamics(self):
+        """Transition (eq. 7, mean-reverting where the pose prior says) and process noise."""
+        lay, names = self.layout, self.model.dof_names
+        sig = np.array([self.config.process_noise.for_dof(n) for n in names])
+        mean, std, rate_std = np.zeros(lay.n_q), np.full(lay.n_q, np.nan), np.full(lay.n_q, np.nan)
+        mean[7:], std[7:], rate_std[7:] = self.config.pose_prior.arrays(self.model.joint_names)
+        has_prior = np.isfinite(std)
+        self._joint_prior = (np.where(has_prior, mean, 0.0)[7:],
+                             np.where(has_prior, std, self.config.joint_prior_std)[7:])
+        reversion = None
+        if self.config.revert_to_prior and lay.order == 1 and has_prior.any():
+            reversion = np.where(has_prior, reversion_frequency(sig, np.where(has_prior, std, 1)),
+                                 0.0)
+        F = transition_matrix(lay, self.dt, reversion=reversion)
+        offset = None
+        if reversion is not None:            # the pull towards the typical posture, (I - F) m
+            m = np.zeros(lay.n_state)
+            m[lay.q] = np.where(has_prior, mean, 0.0)
+            offset = m - F @ m
+        self._F = LinearTransition(F, offset)
+        self._chol_q = chol_process_noise(
+            lay, self.dt, sig, self.config.process_noise.scale, reversion=reversion,
+            correlation=self.config.process_noise.correlation_matrix(names))
+        v_std = np.empty(lay.n_q)
+        v_std[:3], v_std[3:7], v_std[7:] = self.config.initial_velocity_std
+        self._initial_rate_std = np.where(has_prior, rate_std, v_std)
+
     def _align_observations(self, obs, sequence):
         """Observations as arrays in model-marker order: uv (F,C,M,2), sigma, source."""
         M, C = self.model.n_marker, len(self.rig)
@@ -365,7 +392,8 @@ class Tracker:
                 uv[c.camera, c.marker], sig[c.camera, c.marker] = c.uv, c.sigma
         fit = fit_initial_pose(self.model, self.rig, uv, sig,
                                estimate_scale=self.config.estimate_scale,
-                               joint_prior_std=self.config.joint_prior_std, q_guess=q_guess,
+                               joint_prior_mean=self._joint_prior[0],
+                               joint_prior_std=self._joint_prior[1], q_guess=q_guess,
                                allow_unobserved=self.config.allow_unobserved)
         self._last_fit, self._init_clicks = fit, (index, uv, sig)
         n_q, lay = self.model.n_q, self.layout
@@ -373,8 +401,7 @@ class Tracker:
         cov[:n_q, :n_q] = fit.cov[:n_q, :n_q]
         u = fit.q[3:7]
         cov[3:7, 3:7] += self._constraint.radial_std ** 2 * np.outer(u, u)
-        v_std = np.empty(n_q)
-        v_std[:3], v_std[3:7], v_std[7:] = self.config.initial_velocity_std
+        v_std = self._initial_rate_std
         cov[lay.velocity, lay.velocity] = np.diag(v_std**2)
         if lay.order == 2:
             a_std = 10 * v_std / np.sqrt(self.dt)

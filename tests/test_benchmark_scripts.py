@@ -1,0 +1,53 @@
+"""Fast versions of the marker-mode benchmarks (the full runs are in ``benchmarks/``)."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.fixture
+def benchmarks(monkeypatch):
+    """Import benchmark scripts as modules (they import their siblings by name)."""
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    return importlib.import_module
+
+
+def test_marker_accuracy_fast_version(benchmarks, capsys):
+    marker_accuracy = benchmarks("marker_accuracy")
+    marker_accuracy.main(["--no-sample", "--seeds", "21", "--frames", "25", "--variants",
+                          "shipped", "paper", "--kinds", "as trained", "legs shifted", "--json"])
+    out = capsys.readouterr().out.strip().splitlines()
+    report = json.loads(out[-1])
+    rows = [(r["variant"], r["kind"]) for r in report["results"]]
+    assert rows == [("shipped", "as trained"), ("shipped", "legs shifted"),
+                    ("paper", "as trained"), ("paper", "legs shifted")]
+    for r in report["results"]:
+        assert r["frames"] == 25 and r["tracked_every_frame"]
+        assert 0 < r["filtered"]["rms"] < 5 and 0 <= r["filtered"]["within_2sigma"] <= 1
+        assert 0 <= r["baseline"]["fraction_frames_incomplete"] <= 1
+        assert 0 < r["filter_share"] < 1
+    # the two kinds are different flights, the two variants different trackers
+    by = {(r["variant"], r["kind"]): r for r in report["results"]}
+    assert by["shipped", "as trained"]["baseline"] != by["shipped", "legs shifted"]["baseline"]
+    assert by["shipped", "as trained"]["filtered"] != by["paper", "as trained"]["filtered"]
+    assert len(out) == 4 + 1
+
+
+def test_motion_prior_scripts_fast_version(benchmarks, capsys):
+    estimate = benchmarks("estimate_motion_prior")
+    estimate.main([])                              # prints, writes nothing without --write
+    text = capsys.readouterr().out
+    shipped = (Path(estimate.NOISE_OUT).read_text(), Path(estimate.POSE_OUT).read_text())
+    assert all(part.strip() in text for part in shipped), \
+        "the shipped priors differ from what estimate_motion_prior.py computes: rerun --write"
+    choose = benchmarks("choose_motion_prior")
+    choose.main(["--seeds", "100", "--frames", "15", "--shrinkage", "0.3", "--no-baselines"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 2 and "shrinkage 0.3" in lines[1]
+    assert all(kind in lines[1] for kind in ("as trained", "legs shifted", "all perturbed"))
