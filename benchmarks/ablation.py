@@ -38,24 +38,26 @@ Measured (240 frames each; degrees; "lost" (frame, marker) pairs, "wrong" measur
 ==============  ==============  ===========  ===========  ===================  ====  =====
 flight          prediction      RMS filt.    RMS smth.    worst filt. / smth.  lost  wrong
 ==============  ==============  ===========  ===========  ===================  ====  =====
-sample (7)      kalman          0.55         0.41         1.91 / 1.85          21    0
-sample (7)      flow            0.52         0.42         1.91 / 1.87          0     0
-sample (7)      fused           0.51         0.41         1.91 / 1.86          0     0
-sample (7)      fused+fallback  0.51         0.41         1.92 / 1.86          0     0
-seed 11         kalman          0.71         0.60         2.56 / 2.51          20    1
-seed 11         flow            0.70         0.60         2.48 / 2.49          0     0
-seed 11         fused           0.69         0.60         2.56 / 2.52          0     1
-seed 11         fused+fallback  0.70         0.60         2.57 / 2.52          0     1
-seed 12         kalman          0.73         0.53         2.90 / 2.34          25    0
-seed 12         flow            0.69         0.53         2.88 / 2.34          0     0
-seed 12         fused           0.67         0.52         2.86 / 2.32          0     0
-seed 12         fused+fallback  0.68         0.52         2.86 / 2.30          0     0
+sample (7)      kalman          0.46         0.33         1.56 / 1.43          19    0
+sample (7)      flow            0.45         0.33         1.55 / 1.43          0     0
+sample (7)      fused           0.45         0.33         1.56 / 1.43          0     0
+sample (7)      fused+fallback  0.45         0.33         1.56 / 1.44          0     0
+seed 11         kalman          0.61         0.44         2.05 / 1.72          17    0
+seed 11         flow            0.60         0.44         1.94 / 1.66          0     0
+seed 11         fused           0.59         0.44         2.03 / 1.72          0     1
+seed 11         fused+fallback  0.60         0.44         2.04 / 1.73          0     1
+seed 12         kalman          0.58         0.42         1.76 / 1.86          37    0
+seed 12         flow            0.56         0.42         1.80 / 1.88          0     0
+seed 12         fused           0.55         0.42         1.78 / 1.88          0     0
+seed 12         fused+fallback  0.55         0.42         1.77 / 1.87          0     0
 ==============  ==============  ===========  ===========  ===================  ====  =====
 
 Corner measurements lie a median 0.08 px from the true projections on every flight.
 The flow carries the search through the first frames, where the Kalman prediction is wide
-(seed 12's clicks leave the hip rotation free); fused and flow-only agree within 0.03 degree.
-The worst joint is the hip rotation everywhere (in marker mode too).
+(seed 12's clicks leave the hip rotation free); fused and flow-only agree within 0.02 degree.
+The worst joint is the hip rotation everywhere. With the tracker's motion prior (pose prior and
+within-limb correlated noise; the README's "The motion prior") every filtered RMS above fell
+by 0.06-0.15 degree and every worst joint by 0.3-1.1 degree from the paper's model.
 
 Usage: ``python benchmarks/ablation.py [--seeds 11 12] [--frames 240] [--no-sample]
 [--sequence DIR ...] [--modes kalman flow fused fused+fallback] [--json]``; with ``--json`` the

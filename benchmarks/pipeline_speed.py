@@ -15,8 +15,10 @@ Two runs of the same frames:
 Timing is wall-clock (``time.perf_counter``); run with ``OPENBLAS_NUM_THREADS=1`` on an otherwise
 idle machine. Frame 0 (initialisation) is not timed.
 
-Measured (2-core shared machine, 239 frames, eleven runs): median 51.6 frames/s as shipped,
-48.7-55.4 (about 19.4 ms/frame), 38-40 serial. Per frame, serial: reading 7.4 ms (hidden by the
+Measured (2-core shared machine, 239 frames): median 51.6 frames/s as shipped over eleven runs,
+48.7-55.4 (about 19.4 ms/frame), 38-40 serial; with the motion prior of the README (pose prior,
+within-limb correlated noise) median 54.7 over five runs, 52.3-55.2, 38-40 serial. Per frame,
+serial (before the motion prior): reading 7.4 ms (hidden by the
 read-ahead thread), optical flow 6.0 (on crops around the markers), corners 3.9, start points
 and fusion 0.65; the tracker's own work 7.1 ms: predicted markers (FK and projection of 109
 sigma points) 1.7, posterior outputs 1.65, mesh visibility 1.4, update 0.7 (iterated 0.1),

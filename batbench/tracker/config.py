@@ -225,8 +225,7 @@ class TrackerConfig:
         pose prior does not name.
     initial_velocity_std : tuple of float
         Prior standard deviation of the velocities at initialisation: (body position m/s,
-        quaternion 1/s, joint angles rad/s). Mean-reverting joints start from their model's
-        stationary spread of the rate instead.
+        quaternion 1/s, joint angles rad/s); joints the pose prior names take its rate spread.
     occlusion : {"drop", "keep"}
         ``"drop"``: markers the mesh predicts hidden are not measured (paper §3.4).
     outlier_gate : float
