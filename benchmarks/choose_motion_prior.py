@@ -33,7 +33,10 @@ chosen earlier the same way on "as trained" flights, with independent noise of m
 0.67/2.33 94.9%, 1.5 0.66/2.28 95.7%, 2 0.66/2.29 96.1%, 3 0.67/2.37 96.3%; 1.5 it is. Coupling
 across all joints (wings with legs) was tried first: it tracked "legs shifted" flights worse
 than no prior at all, and overconfidently (80% within 2 sigma at shrinkage 0.1), which is why
-only joints of one limb are paired.
+only joints of one limb are paired. A smaller margin for the wing joints alone (the smoother
+covers 98.4% of the sample and of seed 12 at margin 2, a little cautious) was tried too: margin 1
+for the wings left the "all perturbed" filter at 86.3%, 1.5 at 91.9%, without gaining accuracy;
+the wings keep margin 2.
 
 Usage: ``python benchmarks/choose_motion_prior.py [--shrinkage 0.1 0.3 0.6] [--margins 1.5]``
 """
