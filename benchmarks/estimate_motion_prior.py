@@ -55,7 +55,7 @@ from batbench.tracker import (
     estimate_pose_prior,
     estimate_process_noise,
 )
-from batbench.tracker.config import dof_group
+from batbench.tracker.config import _side_free, dof_group
 
 MARGIN = 2.0
 FLOORS = {"body_position": 0.5, "body_orientation": 2.0}
@@ -78,16 +78,12 @@ def training_flights(model, n_frames=400):
     return flights
 
 
-def _side_free(name):
-    return name.split("_", 1)[1] if name.startswith(("left_", "right_")) else name
-
-
 def process_noise_values(model, flights, margin=MARGIN):
     """``{side-free entry: density}``: the larger side's estimate times ``margin``, floored."""
     per_dof = estimate_process_noise(flights, 1000.0, model.dof_names, groups=False)
     values: dict[str, float] = {}
     for name, value in per_dof.items():
-        key = _side_free(name)
+        key = _side_free(name) or name
         floor = FLOORS.get(dof_group(name), JOINT_FLOOR)
         values[key] = max(values.get(key, 0.0), round(max(margin * value, floor), 2))
     return values
@@ -116,7 +112,7 @@ def pose_prior_table(model, flights, margin=POSE_MARGIN, floor_deg=POSE_FLOOR_DE
         mirrored += [q, swapped]
     prior = estimate_pose_prior(mirrored, model.dof_names, 1000.0, margin=margin,
                                 floor_deg=floor_deg, rate_floor_deg_per_s=RATE_FLOOR_DEG_PER_S)
-    return {_side_free(n): [round(v, 2) for v in values] for n, values in prior.items()}
+    return {_side_free(n) or n: [round(v, 2) for v in values] for n, values in prior.items()}
 
 
 def pose_prior_text(table):

@@ -30,7 +30,6 @@ from batbench.tracker.dynamics import (
     _discretize,
     chol_process_noise,
     reversion_frequency,
-    stationary_rate_std,
     transition_matrix,
 )
 
@@ -63,7 +62,6 @@ def test_critically_damped_joint_matches_its_closed_form_and_stationary_law():
     sd = np.radians(5.0)
     w2 = reversion_frequency(s, sd)
     assert s**2 / (4 * w2**3) == pytest.approx(sd**2, rel=1e-12)
-    assert stationary_rate_std(s, w2) ** 2 == pytest.approx(s**2 / (4 * w2), rel=1e-12)
 
 
 def test_correlated_noise_has_the_kronecker_structure():
@@ -179,7 +177,7 @@ def test_shipped_prior_is_used_recorded_and_can_be_switched_off():
     mean, _, _ = shipped.arrays(MODEL.joint_names)
     m[7:MODEL.n_q] = mean
     m[3] = 1.0
-    np.testing.assert_allclose(tracker._F.mean_of(m)[7:MODEL.n_q], mean, atol=1e-15)
+    np.testing.assert_allclose(tracker._F(m)[7:MODEL.n_q], mean, atol=1e-15)
     with pytest.raises(InputError, match="does not have"):
         Tracker(rig_seq, config=TrackerConfig(pose_prior=PosePrior(
             (("tail_wag", 0.0, 5.0, 100.0),))))

@@ -318,12 +318,7 @@ class LinearTransition:
             object.__setattr__(self, "offset", offset)
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
-        out = np.asarray(points, dtype=float) @ self.matrix.T
-        return out if self.offset is None else out + self.offset
-
-    def mean_of(self, x: np.ndarray) -> np.ndarray:
-        """``F x + b`` of one state ``(n_x,)``."""
-        out = self.matrix @ x
+        out = np.asarray(points, dtype=float) @ self.matrix.T      # (k, n_x) or one (n_x,)
         return out if self.offset is None else out + self.offset
 
 
@@ -353,7 +348,7 @@ def _propagate(prior, transition, augmented_noise_chol, scheme, *, step) -> _Pro
             raise InputError(f"{step}: the LinearTransition is {transition.matrix.shape} but "
                              f"the state has {n_x} entries.")
         factor_rows = np.ascontiguousarray(prior.chol_cov.T)  # row j = S[:, j]
-        return _Propagation(mean=transition.mean_of(prior.mean),
+        return _Propagation(mean=transition(prior.mean),
                             deviations=factor_rows @ transition.matrix.T,
                             inputs=factor_rows, input_mean=None, weights=np.ones(n_x))
     if augmented_noise_chol is None:

@@ -40,6 +40,12 @@ def _side_free(name: str) -> str | None:
     return name.split("_", 1)[1] if name.startswith(("left_", "right_")) else None
 
 
+def _shipped_table(kind: str, model: str) -> dict | None:
+    """The TOML file ``<kind>_<model>.toml`` shipped with the tracker, parsed; None if absent."""
+    path = resources.files("batbench.tracker").joinpath(f"{kind}_{model}.toml")
+    return tomllib.loads(path.read_text()) if path.is_file() else None
+
+
 def _lookup(table: dict, name: str):
     """An entry of ``table`` for ``name``: its own, else its side-free name's, else None."""
     if name in table:
@@ -80,10 +86,9 @@ class ProcessNoise:
     @classmethod
     def for_model(cls, name: str) -> ProcessNoise:
         """Defaults estimated for a shipped model (``process_noise_<name>.toml``), or groups."""
-        path = resources.files("batbench.tracker").joinpath(f"process_noise_{name}.toml")
-        if not path.is_file():
+        data = _shipped_table("process_noise", name)
+        if data is None:
             return cls()
-        data = tomllib.loads(path.read_text())
         pairs = data.get("correlation", {}).get("pairs", [])
         return cls(per_dof=tuple((k, float(v)) for k, v in data["per_dof"].items()),
                    correlation=tuple((a, b, float(r)) for a, b, r in pairs))
@@ -164,11 +169,8 @@ class PosePrior:
     @classmethod
     def for_model(cls, name: str) -> PosePrior:
         """The prior shipped for a model (``pose_prior_<name>.toml``), or none (empty)."""
-        path = resources.files("batbench.tracker").joinpath(f"pose_prior_{name}.toml")
-        if not path.is_file():
-            return cls()
-        data = tomllib.loads(path.read_text())
-        return cls.from_dict(data["per_dof"])
+        data = _shipped_table("pose_prior", name)
+        return cls() if data is None else cls.from_dict(data["per_dof"])
 
     @classmethod
     def from_dict(cls, table: dict) -> PosePrior:

@@ -20,8 +20,7 @@ from batbench.filtering import Gaussian
 
 __all__ = ["StateLayout", "transition_matrix", "chol_process_noise", "PoseConstraint",
            "estimate_process_noise", "estimate_noise_correlation", "estimate_pose_prior",
-           "reversion_frequency",
-           "stationary_rate_std"]
+           "reversion_frequency"]
 
 
 @dataclass(frozen=True)
@@ -106,11 +105,6 @@ def reversion_frequency(sigma_accel, stationary_std):
     return np.cbrt(s**2 / (4.0 * sd**2))
 
 
-def stationary_rate_std(sigma_accel, frequency):
-    """Stationary standard deviation of the rate ``dq/dt`` of that model, ``s / (2 sqrt(w))``."""
-    return np.asarray(sigma_accel, float) / (2.0 * np.sqrt(np.asarray(frequency, float)))
-
-
 def _check_reversion(layout, reversion):
     if reversion is None:
         return None
@@ -137,7 +131,8 @@ def _check_correlation(layout, correlation):
         np.linalg.cholesky(C)
     except np.linalg.LinAlgError:
         raise InputError("the acceleration-noise correlation is not positive definite; shrink "
-                         "it towards the identity (estimate_process_noise's shrinkage)") from None
+                         "it towards the identity (estimate_noise_correlation's shrinkage)"
+                         ) from None
     return None if np.array_equal(C, np.eye(layout.n_q)) else C
 
 

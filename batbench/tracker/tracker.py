@@ -215,8 +215,8 @@ class Tracker:
         mean, std, rate_std = np.zeros(lay.n_q), np.full(lay.n_q, np.nan), np.full(lay.n_q, np.nan)
         mean[7:], std[7:], rate_std[7:] = self.config.pose_prior.arrays(self.model.joint_names)
         has_prior = np.isfinite(std)
-        self._joint_prior = (np.where(has_prior, mean, 0.0)[7:],
-                             np.where(has_prior, std, self.config.joint_prior_std)[7:])
+        mean = np.where(has_prior, mean, 0.0)        # the neutral pose where the prior is silent
+        self._joint_prior = (mean[7:], np.where(has_prior, std, self.config.joint_prior_std)[7:])
         reversion = None
         if self.config.revert_to_prior and lay.order == 1 and has_prior.any():
             reversion = np.where(has_prior, reversion_frequency(sig, np.where(has_prior, std, 1)),
@@ -225,7 +225,7 @@ class Tracker:
         offset = None
         if reversion is not None:            # the pull towards the typical posture, (I - F) m
             m = np.zeros(lay.n_state)
-            m[lay.q] = np.where(has_prior, mean, 0.0)
+            m[lay.q] = mean
             offset = m - F @ m
         self._F = LinearTransition(F, offset)
         self._chol_q = chol_process_noise(
