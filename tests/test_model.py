@@ -211,3 +211,83 @@ def test_bad_input_errors(tmp_path):
                    '[[segment]]\nname="a"\nparent="nothing"\ntip_point="p"\nlength=1\n')
     with pytest.raises(ModelError, match="parent 'nothing'"):
         load(bad)
+
+
+def _segment_frame(model, q, label):
+    """World rotation (3, 3) and base (3,) of a segment label ('body', 'left_radius')."""
+    if label == "body":
+        R, p = model.body_pose(q)
+        return R, p
+    side, name = label.split("_", 1)
+    rot, origins, _ = model.forward_kinematics(q)
+    si, k = model.sides.index(side), model.segment_names.index(name)
+    return rot[si, k], origins[si, k]
+
+
+def test_marker_offsets_move_markers_in_their_segment_frame():
+    """Oracle: each marker = its point + R_segment @ offset, R from forward_kinematics."""
+    rng = np.random.default_rng(3)
+    q = random_poses(rng, (4,))
+    offsets = rng.normal(0, 0.004, (MODEL.n_marker, 3))
+    moved = MODEL.personalised(marker_offsets=offsets)
+    base, xyz = MODEL.marker_positions(q), moved.marker_positions(q)
+    for j, label in enumerate(MODEL.marker_segments):
+        for b in range(q.shape[0]):
+            R, _ = _segment_frame(MODEL, q[b], label)
+            np.testing.assert_allclose(xyz[b, j], base[b, j] + R @ offsets[j], atol=1e-12)
+    # batched evaluation equals one pose at a time; the original model is unchanged
+    np.testing.assert_allclose(moved.marker_positions(q[2]), xyz[2], atol=1e-14)
+    np.testing.assert_array_equal(MODEL.offsets, 0.0)
+    # mirror-symmetric offsets (y negated on the right) give a mirror-symmetric animal
+    sym = offsets.copy()
+    for j, name in enumerate(MODEL.marker_names):
+        if name.startswith("right_"):
+            sym[j] = offsets[MODEL.marker_names.index("left_" + name[6:])] * [1, -1, 1]
+        elif not name.startswith("left_"):
+            sym[j, 1] = 0.0
+    p = MODEL.personalised(marker_offsets=sym).marker_positions(MODEL.neutral())
+    for j, name in enumerate(MODEL.marker_names):
+        if name.startswith("left_"):
+            np.testing.assert_allclose(p[MODEL.marker_names.index("right_" + name[5:])],
+                                       p[j] * [1, -1, 1], atol=1e-12)
+
+
+def test_personalised_lengths_equal_the_lengths_argument():
+    rng = np.random.default_rng(4)
+    q = random_poses(rng, (3,))
+    lengths = MODEL.default_lengths * rng.uniform(0.9, 1.1, MODEL.default_lengths.size)
+    animal = MODEL.personalised(lengths=lengths)
+    np.testing.assert_allclose(animal.default_lengths, lengths)
+    np.testing.assert_allclose(animal.marker_positions(q),
+                               MODEL.marker_positions(q, lengths=lengths), atol=1e-14)
+    with pytest.raises(ModelError, match="positive metres"):
+        MODEL.personalised(lengths=-lengths)
+    with pytest.raises(ModelError, match=r"\(32, 3\)"):
+        MODEL.personalised(marker_offsets=np.zeros((31, 3)))
+
+
+def test_custom_markers_ride_on_their_segment():
+    rng = np.random.default_rng(6)
+    q = random_poses(rng, (3,))
+    model = MODEL.with_custom_markers([("sternum", "body", [0.02, 0.0, -0.014]),
+                                       ("forearm_mid", "right_radius", None),
+                                       ("shank", "left_tibia", [0.01, 0.002, 0.0])])
+    assert model.marker_names[-3:] == ("sternum", "forearm_mid", "shank")
+    assert model.offset_given.tolist() == [True] * 33 + [False, True]
+    xyz = model.marker_positions(q)
+    np.testing.assert_allclose(xyz[:, :32], MODEL.marker_positions(q), atol=1e-14)
+    n = MODEL.marker_names
+    base = MODEL.marker_positions(q)
+    np.testing.assert_allclose(   # an unknown offset starts at the bone's midpoint
+        xyz[:, 33], (base[:, n.index("right_elbow")] + base[:, n.index("right_wrist")]) / 2,
+        atol=1e-12)
+    for b in range(3):
+        R, p = _segment_frame(MODEL, q[b], "body")
+        np.testing.assert_allclose(xyz[b, 32], p + R @ [0.02, 0.0, -0.014], atol=1e-12)
+        R, p = _segment_frame(MODEL, q[b], "left_tibia")
+        np.testing.assert_allclose(xyz[b, 34], p + R @ [0.01, 0.002, 0.0], atol=1e-12)
+    assert model.mesh(q[0]).marker_vertex.shape == (35,)
+    with pytest.raises(ModelError, match="segment 'left_wing'.*segments are body, left_humerus"):
+        MODEL.with_custom_markers([("x", "left_wing", None)])
+    with pytest.raises(ModelError, match="already has a marker"):
+        MODEL.with_custom_markers([("left_wrist", "body", None)])

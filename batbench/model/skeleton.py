@@ -11,7 +11,7 @@ angles and mirrored through the body's x-z plane, so both sides run in the same 
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -119,6 +119,12 @@ class ArticulatedModel:
     side_triangles: tuple = field(repr=False)   # ((point, point, point), ...)
     between_triangles: tuple = field(repr=False)
     source: str = ""
+    #: markers the model file lacks, declared by a marker map: ((name, side or None, segment
+    #: index or -1 for the body, offset given: bool), ...); they follow the file's markers
+    custom_markers: tuple = field(default=(), repr=False)
+    #: skin-marker offsets ``(n_marker, 3)`` m, in the frame of each marker's segment (see
+    #: :meth:`marker_positions`); None = every marker on its skeleton point
+    marker_offsets: np.ndarray | None = field(default=None, repr=False)
 
     # ------------------------------------------------------------------ names and sizes
     @cached_property
@@ -154,11 +160,49 @@ class ArticulatedModel:
 
     @cached_property
     def marker_names(self) -> tuple[str, ...]:
-        return tuple(p if s is None else f"{s}_{p}" for s, p in self.marker_spec)
+        return tuple(p if s is None else f"{s}_{p}" for s, p in self.marker_spec) + tuple(
+            c[0] for c in self.custom_markers)
 
     @property
     def n_marker(self) -> int:
-        return len(self.marker_spec)
+        return len(self.marker_spec) + len(self.custom_markers)
+
+    @cached_property
+    def marker_segments(self) -> tuple[str, ...]:
+        """The segment each marker rides on: ``"body"`` or side + segment (``"left_radius"``).
+
+        A marker on a named skeleton point rides on the segment whose base or tip it is; its
+        offset (:attr:`marker_offsets`) is written in that segment's frame.
+        """
+        owner = {}
+        for k, seg in enumerate(self.segments):
+            if seg.base_point:
+                owner.setdefault(seg.base_point, k)
+            owner[seg.tip_point] = k
+        out = [("body" if s is None else f"{s}_{self.segments[owner[p]].name}")
+               for s, p in self.marker_spec]
+        out += ["body" if k < 0 else f"{side}_{self.segments[k].name}"
+                for _, side, k, _ in self.custom_markers]
+        return tuple(out)
+
+    @cached_property
+    def segment_labels(self) -> tuple[str, ...]:
+        """Names a marker map may attach a marker to: ``body``, then side + segment name."""
+        return ("body",) + tuple(f"{side}_{seg.name}" for side in self.sides
+                                 for seg in self.segments)
+
+    @cached_property
+    def _marker_frame_index(self) -> np.ndarray:
+        """Per marker, its segment as a flat index ``side * n_segment + segment``; -1 = body."""
+        labels = {lab: i - 1 for i, lab in enumerate(self.segment_labels)}
+        return np.array([labels[lab] for lab in self.marker_segments], dtype=int)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """Skin-marker offsets ``(n_marker, 3)``, metres, segment frames (zeros by default)."""
+        if self.marker_offsets is None:
+            return np.zeros((self.n_marker, 3))
+        return self.marker_offsets
 
     @cached_property
     def segment_names(self) -> tuple[str, ...]:
@@ -317,36 +361,33 @@ class ArticulatedModel:
         q = self._check_q(q)
         return quat_to_matrix(q[..., 3:7]), q[..., :3]
 
-    @cached_property
-    def _point_index(self) -> dict:
-        """Map (side or None, point name) -> (kind, index) into the FK outputs."""
-        index = {}
-        for name in self.body_points:
-            index[(None, name)] = ("body", name)
-        for si, side in enumerate(self.sides):
-            for k, seg in enumerate(self.segments):
-                if seg.base_point:
-                    index[(side, seg.base_point)] = ("origin", si, k)
-                index[(side, seg.tip_point)] = ("tip", si, k)
-        return index
-
     def points_body(self, q, *, lengths=None, scale=None) -> tuple[np.ndarray, tuple]:
         """Every named point in the body frame ``(..., n_point, 3)`` and the names ``(side, p)``."""
         _, origins, tips = self._chain(q, lengths=lengths, scale=scale, rotations=False)
-        batch = origins.shape[:-3]
-        factor = 1.0 if scale is None else np.asarray(scale, dtype=float)[..., None]
-        names, arrays = [], []
-        for name, xyz in self.body_points.items():
-            names.append((None, name))
-            arrays.append(np.broadcast_to(np.asarray(xyz) * self.scale * factor, (*batch, 3)))
-        for si, side in enumerate(self.sides):
-            for k, seg in enumerate(self.segments):
+        return self._points_from_chain(origins, tips, scale), self._point_names
+
+    @cached_property
+    def _point_names(self) -> tuple:
+        names = [(None, name) for name in self.body_points]
+        for side in self.sides:
+            for seg in self.segments:
                 if seg.base_point:
                     names.append((side, seg.base_point))
-                    arrays.append(origins[..., si, k, :])
                 names.append((side, seg.tip_point))
+        return tuple(names)
+
+    def _points_from_chain(self, origins, tips, scale) -> np.ndarray:
+        """The named points ``(..., n_point, 3)`` (body frame) from :meth:`_chain`'s output."""
+        batch = origins.shape[:-3]
+        factor = 1.0 if scale is None else np.asarray(scale, dtype=float)[..., None]
+        arrays = [np.broadcast_to(np.asarray(xyz) * self.scale * factor, (*batch, 3))
+                  for xyz in self.body_points.values()]
+        for si in range(len(self.sides)):
+            for k, seg in enumerate(self.segments):
+                if seg.base_point:
+                    arrays.append(origins[..., si, k, :])
                 arrays.append(tips[..., si, k, :])
-        return np.stack(arrays, axis=-2), tuple(names)
+        return np.stack(arrays, axis=-2)
 
     @cached_property
     def _marker_rows(self) -> np.ndarray:
@@ -362,6 +403,12 @@ class ArticulatedModel:
     def marker_positions(self, q, *, lengths=None, scale=None) -> np.ndarray:
         """World positions of the markers ``(..., n_marker, 3)``, metres.
 
+        A marker sits on its skeleton point (a custom marker: on its segment's base, or the
+        body frame's origin) moved by its offset (:attr:`marker_offsets`), written in the frame
+        of its segment as :meth:`segment_frames` gives it (the body frame for body markers).
+        The right side's frames are the mirror images of the left's, so a mirror-symmetric
+        pair of offsets differs in the sign of y. Offsets scale with ``scale`` like lengths.
+
         Parameters
         ----------
         q : (..., n_q) array_like
@@ -371,8 +418,29 @@ class ArticulatedModel:
         scale : (...) array_like, optional
             Overall size factor (see :meth:`segment_frames`).
         """
-        pts, _ = self.points_body(q, lengths=lengths, scale=scale)
-        return self.to_world(q, pts[..., self._marker_rows, :])
+        if self.marker_offsets is None and not self.custom_markers:
+            pts, _ = self.points_body(q, lengths=lengths, scale=scale)   # the fast path
+            return self.to_world(q, pts[..., self._marker_rows, :])
+        return self.to_world(q, self._markers_body(q, lengths=lengths, scale=scale))
+
+    def _markers_body(self, q, *, lengths=None, scale=None) -> np.ndarray:
+        """Markers in the body frame ``(..., n_marker, 3)`` with offsets and custom markers."""
+        frames, origins, tips = self._chain(q, lengths=lengths, scale=scale, rotations=True)
+        batch = origins.shape[:-3]
+        n_seg = len(self.segments)
+        named = self._points_from_chain(origins, tips, scale)[..., self._marker_rows, :]
+        # a custom marker's anchor is its segment's base (the body frame's origin for the body)
+        flat_origins = np.concatenate([origins.reshape(*batch, -1, 3),
+                                       np.zeros((*batch, 1, 3))], axis=-2)
+        custom = [self.sides.index(side) * n_seg + k if k >= 0 else -1
+                  for _, side, k, _ in self.custom_markers]
+        anchor = np.concatenate([named, flat_origins[..., custom, :]], axis=-2)
+        rot = np.concatenate([frames.reshape(*batch, -1, 3, 3),
+                              np.broadcast_to(np.eye(3), (*batch, 1, 3, 3))], axis=-3)
+        R = rot[..., self._marker_frame_index, :, :]            # -1: the identity, last
+        factor = self.scale if scale is None else (
+            self.scale * np.asarray(scale, dtype=float)[..., None, None])
+        return anchor + np.einsum("...ij,...j->...i", R, self.offsets * factor)
 
     def forward_kinematics(self, q, *, lengths=None, scale=None):
         """World frames of every segment: rotations ``(..., n_side, n_segment, 3, 3)``,
@@ -397,6 +465,93 @@ class ArticulatedModel:
         q = np.array(self._check_q(q), dtype=float)
         q[..., 3:7] = quat_normalize(q[..., 3:7])
         return q
+
+    # ------------------------------------------------------------------ the animal filmed
+    def personalised(self, *, lengths=None, marker_offsets=None) -> ArticulatedModel:
+        """This model with another animal's bone lengths and skin-marker offsets.
+
+        Parameters
+        ----------
+        lengths : (n_segment,) array_like, optional
+            Bone lengths in metres (both sides), in :attr:`segment_names` order, as
+            :attr:`default_lengths` gives them; default: unchanged.
+        marker_offsets : (n_marker, 3) array_like, optional
+            Offsets of the markers from their skeleton points, metres, segment frames (see
+            :meth:`marker_positions`); default: unchanged.
+
+        Returns
+        -------
+        ArticulatedModel
+            A new frozen model; this one is unchanged.
+        """
+        segments = self.segments
+        if lengths is not None:
+            lengths = np.asarray(lengths, dtype=float)
+            if lengths.shape != (len(self.segments),) or not np.all(np.isfinite(lengths)) or \
+                    not np.all(lengths > 0):
+                raise ModelError(f"bone lengths of model {self.name!r} are "
+                                 f"{len(self.segments)} positive metres in segment order "
+                                 f"{self.segment_names}; got {lengths!r}")
+            segments = tuple(replace(seg, length=float(L) / self.scale)
+                             for seg, L in zip(self.segments, lengths, strict=True))
+        offsets = self.marker_offsets
+        if marker_offsets is not None:
+            offsets = np.array(marker_offsets, dtype=float)
+            if offsets.shape != (self.n_marker, 3) or not np.all(np.isfinite(offsets)):
+                raise ModelError(f"marker offsets of model {self.name!r} are finite "
+                                 f"({self.n_marker}, 3) metres; got shape {offsets.shape}")
+            offsets.setflags(write=False)
+        return replace(self, segments=segments, marker_offsets=offsets)
+
+    def with_custom_markers(self, markers) -> ArticulatedModel:
+        """This model with markers it lacks, each riding on a segment.
+
+        Parameters
+        ----------
+        markers : iterable of (name, segment, offset)
+            ``segment`` is ``"body"`` or a side and segment name (``"left_radius"``; see
+            :attr:`segment_labels`); ``offset`` is the marker's position in that segment's frame
+            from the segment's base (the body frame's origin for the body), metres, or None when
+            unknown: it then starts at the bone's midpoint (the body's origin) and is left for
+            personalisation to estimate.
+
+        Returns
+        -------
+        ArticulatedModel
+            The custom markers follow the model's own in :attr:`marker_names`.
+        """
+        custom, extra = list(self.custom_markers), []
+        labels = self.segment_labels
+        for name, segment, offset in markers:
+            if name in self.marker_names or name in [c[0] for c in custom]:
+                raise ModelError(f"custom marker {name!r}: model {self.name!r} already has a "
+                                 "marker of that name; give it another name")
+            if segment not in labels:
+                raise ModelError(f"custom marker {name!r} is on segment {segment!r}, which "
+                                 f"model {self.name!r} does not have; segments are "
+                                 f"{', '.join(labels)}")
+            index = labels.index(segment) - 1
+            side = None if index < 0 else self.sides[index // len(self.segments)]
+            k = -1 if index < 0 else index % len(self.segments)
+            if offset is None:
+                guess = np.zeros(3) if k < 0 else np.array([self.segments[k].length / 2, 0, 0])
+            else:
+                guess = np.asarray(offset, dtype=float)
+                if guess.shape != (3,) or not np.all(np.isfinite(guess)):
+                    raise ModelError(f"custom marker {name!r}: offset must be [x, y, z] in "
+                                     f"metres, got {offset!r}")
+                guess = guess / self.scale
+            custom.append((str(name), side, k, offset is not None))
+            extra.append(guess)
+        offsets = np.concatenate([self.offsets, np.reshape(extra, (-1, 3))])
+        offsets.setflags(write=False)
+        return replace(self, custom_markers=tuple(custom), marker_offsets=offsets)
+
+    @cached_property
+    def offset_given(self) -> np.ndarray:
+        """``(n_marker,)`` bool: the marker's position on its segment is known (model file or
+        a custom marker with ``offset``), not to be estimated from scratch."""
+        return np.array([True] * len(self.marker_spec) + [c[3] for c in self.custom_markers])
 
     # ------------------------------------------------------------------ mesh
     @cached_property
@@ -445,7 +600,8 @@ class ArticulatedModel:
         all_tris = np.concatenate([tris, sphere_tris + offset])
         all_part = np.concatenate([part, np.zeros(len(sphere_tris), int)])
         # markers on the body surface are not vertices (-1); joint markers are
-        marker_vertex = np.array([lookup[s] if s[0] is not None else -1 for s in self.marker_spec])
+        marker_vertex = np.array([lookup[s] if s[0] is not None else -1 for s in self.marker_spec]
+                                 + [-1] * len(self.custom_markers), dtype=int)
         return all_tris, all_part, marker_vertex, sphere * self.body_semi_axes * self.scale
 
     def mesh(self, q, *, lengths=None, scale=None) -> Mesh:
