@@ -24,6 +24,9 @@ from batbench.io.dltdv import write_dlt_coefficients as write_dlt_coefficients
 from batbench.io.dltdv import write_dltdv_points as write_dltdv_points
 from batbench.io.dltdv import write_dltdv_xyzpts as write_dltdv_xyzpts
 from batbench.io.dltdv import write_dltdv_xyzres as write_dltdv_xyzres
+from batbench.io.markers3d import BROWN_TO_BATBENCH_AXES as BROWN_TO_BATBENCH_AXES
+from batbench.io.markers3d import MarkerTable as MarkerTable
+from batbench.io.markers3d import read_marker_table as read_marker_table
 from batbench.io.recording import Recording as Recording
 from batbench.io.recording import load_dltdv_recording as load_dltdv_recording
 from batbench.io.sequence import Sequence as Sequence
