@@ -141,7 +141,10 @@ def _track(args: argparse.Namespace) -> int:
 
         rec = load_dltdv_recording(args.points, args.calibration, profile=args.profile,
                                    marker_map=args.marker_map, fps=args.fps, origin=args.origin,
-                                   size=args.size, valid_markers=model.marker_names)
+                                   size=args.size, valid_markers=model.marker_names,
+                                   segments=model.segment_labels)
+        if rec.custom_markers:
+            model = model.with_custom_markers(rec.model_custom_markers)
         n_mapped = rec.observations.sizes["marker"]
         config = replace(config, min_markers_init=min(config.min_markers_init, n_mapped))
         tracker = Tracker(model=model, config=config, rig=rec.rig,

@@ -206,3 +206,29 @@ def test_marker_map(tmp_path):
     path.write_text('[points]\npt1 = "left_wrist"\n')
     with pytest.raises(FormatError, match=r"\[markers\]"):
         read_marker_map(path)
+
+
+def test_marker_map_custom_markers(tmp_path):
+    from batbench.io import CustomMarker
+    from batbench.model import load
+
+    model = load("bat52")
+    path = tmp_path / "map.toml"
+    path.write_text('[markers]\npt1 = "left_wrist"\n'
+                    'pt7 = { segment = "body", name = "sternum" }\n'
+                    'pt8 = { segment = "left_radius", name = "forearm", offset = [0.03, 0, 0] }\n')
+    got = read_marker_map(path, valid_markers=model.marker_names,
+                          segments=model.segment_labels)
+    assert got == {"pt1": "left_wrist", "pt7": CustomMarker("sternum", "body"),
+                   "pt8": CustomMarker("forearm", "left_radius", (0.03, 0.0, 0.0))}
+    for text, message in [
+        ('pt7 = { segment = "tail_fin", name = "x" }', "segment 'tail_fin'.*segments are body"),
+        ("pt7 = 3", "neither a model marker name"),
+        ('pt7 = { name = "x" }', "needs segment"),
+        ('pt7 = { segment = "body", name = "x", offset = [1, 2] }', r"offset must be \[x, y, z\]"),
+        ('pt7 = { segment = "body", name = "left_wrist" }', "the model's own markers"),
+    ]:
+        path.write_text("[markers]\n" + text + "\n")
+        with pytest.raises(FormatError, match=message):
+            read_marker_map(path, valid_markers=model.marker_names,
+                            segments=model.segment_labels)

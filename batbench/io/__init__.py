@@ -7,6 +7,7 @@ from batbench.io.calibration import check_camera_count as check_camera_count
 from batbench.io.calibration import read_calibration as read_calibration
 from batbench.io.calibration import read_calibration_metadata as read_calibration_metadata
 from batbench.io.calibration import write_calibration as write_calibration
+from batbench.io.dltdv import CustomMarker as CustomMarker
 from batbench.io.dltdv import DltdvPoints as DltdvPoints
 from batbench.io.dltdv import DltdvResiduals as DltdvResiduals
 from batbench.io.dltdv import DltdvXyz as DltdvXyz

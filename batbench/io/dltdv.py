@@ -47,6 +47,7 @@ __all__ = [
     "write_dltdv_xyzpts",
     "write_dltdv_xyzres",
     "read_marker_map",
+    "CustomMarker",
 ]
 
 
@@ -591,32 +592,60 @@ def write_dltdv_xyzres(path, names: Sequence[str], residual) -> None:
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class CustomMarker:
+    """A landmark the model lacks, declared in a marker map as riding on a segment.
+
+    Attributes
+    ----------
+    name : str
+        The marker's name in the track (``marker_xyz`` etc.).
+    segment : str
+        ``"body"`` or a side and segment name of the model (``"left_radius"``).
+    offset : (3,) tuple of float or None
+        Position in the segment's frame from its base, metres; None = estimate it.
+    """
+
+    name: str
+    segment: str
+    offset: tuple[float, float, float] | None = None
+
+
 def read_marker_map(
     path,
     *,
     valid_markers: Sequence[str] | None = None,
     point_names: Sequence[str] | None = None,
-) -> dict[str, str]:
+    segments: Sequence[str] | None = None,
+) -> dict[str, str | CustomMarker]:
     """Read a marker map: TOML ``[markers]`` with ``pt1 = "left_d3_tip"`` lines.
+
+    A landmark the model lacks is declared as a custom marker on a segment:
+    ``pt7 = { segment = "body", name = "sternum" }`` (position estimated from the recording), or
+    with ``offset = [x, y, z]`` (metres, the segment's frame, from the segment's base).
 
     Parameters
     ----------
     path : str or Path
     valid_markers : sequence of str, keyword-only
-        The model's marker names; when given, values outside it raise.
+        The model's marker names; when given, string values outside it raise.
     point_names : sequence of str, keyword-only
         The points file's landmark names; when given, keys outside it raise.
+    segments : sequence of str, keyword-only
+        The model's segment labels (``ArticulatedModel.segment_labels``); when given, custom
+        markers on other segments raise.
 
     Returns
     -------
     dict
-        Landmark name → model marker name, in file order.
+        Landmark name → model marker name or :class:`CustomMarker`, in file order.
 
     Raises
     ------
     FormatError
-        Not TOML, no ``[markers]`` table, non-string values, two landmarks mapped to one marker,
-        or unknown names (all of them listed, with the valid ones).
+        Not TOML, no ``[markers]`` table, a value that is neither a marker name nor a custom
+        marker table, two landmarks mapped to one marker, or unknown names (all of them listed,
+        with the valid ones).
     """
     path = Path(path)
     try:
@@ -626,22 +655,63 @@ def read_marker_map(
     table = doc.get("markers")
     if not isinstance(table, dict):
         raise FormatError(f'{path}: no [markers] table (expected lines like pt1 = "left_d3_tip")')
-    bad = {k: v for k, v in table.items() if not isinstance(v, str)}
-    if bad:
-        raise FormatError(f"{path}: marker names must be strings; got {bad}")
-    seen: dict[str, str] = {}
+    mapping: dict[str, str | CustomMarker] = {}
     for k, v in table.items():
-        if v in seen:
-            raise FormatError(f"{path}: landmarks {seen[v]!r} and {k!r} both map to marker {v!r}")
-        seen[v] = k
+        if isinstance(v, str):
+            mapping[k] = v
+        elif isinstance(v, dict):
+            mapping[k] = _custom_marker(path, k, v, segments)
+        else:
+            raise FormatError(
+                f"{path}: entry {k} = {v!r} is neither a model marker name (pt1 = "
+                '"left_d3_tip") nor a custom marker table (pt7 = { segment = "body", name = '
+                '"sternum" })')
+    seen: dict[str, str] = {}
+    for k, v in mapping.items():
+        name = v.name if isinstance(v, CustomMarker) else v
+        if name in seen:
+            raise FormatError(f"{path}: landmarks {seen[name]!r} and {k!r} both map to marker "
+                              f"{name!r}")
+        seen[name] = k
     if valid_markers is not None:
-        unknown = [v for v in table.values() if v not in set(valid_markers)]
+        valid = set(valid_markers)
+        unknown = [v for v in mapping.values() if isinstance(v, str) and v not in valid]
         if unknown:
             raise FormatError(f"{path}: unknown marker name(s) {unknown}; valid markers are "
-                              f"{list(valid_markers)}")
+                              f"{list(valid_markers)}; declare a landmark the model lacks as "
+                              '{ segment = "...", name = "..." }')
+        clash = [v.name for v in mapping.values() if isinstance(v, CustomMarker)
+                 and v.name in valid]
+        if clash:
+            raise FormatError(f"{path}: custom marker name(s) {clash} are the model's own "
+                              "markers; map the landmark to the name as a string instead")
     if point_names is not None:
-        unknown = [k for k in table if k not in set(point_names)]
+        unknown = [k for k in mapping if k not in set(point_names)]
         if unknown:
             raise FormatError(f"{path}: landmark(s) {unknown} are not in the points file, "
                               f"which has {list(point_names)}")
-    return dict(table)
+    return mapping
+
+
+def _custom_marker(path, key, entry: dict, segments) -> CustomMarker:
+    extra = sorted(set(entry) - {"segment", "name", "offset"})
+    if extra or not isinstance(entry.get("segment"), str):
+        raise FormatError(f"{path}: custom marker {key} needs segment = \"...\" (and name, "
+                          f"optionally offset = [x, y, z] m); got {entry!r}")
+    name = entry.get("name", key)
+    if not isinstance(name, str) or not name:
+        raise FormatError(f"{path}: custom marker {key}: name must be a string, got {name!r}")
+    segment = entry["segment"]
+    if segments is not None and segment not in segments:
+        raise FormatError(f"{path}: custom marker {key} ({name!r}) is on segment {segment!r}, "
+                          f"which the model does not have; segments are {', '.join(segments)}")
+    offset = entry.get("offset")
+    if offset is not None:
+        ok = isinstance(offset, list) and len(offset) == 3 and all(
+            isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
+            for x in offset)
+        if not ok:
+            raise FormatError(f"{path}: custom marker {key} ({name!r}): offset must be "
+                              f"[x, y, z] in metres, got {offset!r}")
+        offset = tuple(float(x) for x in offset)
+    return CustomMarker(name=name, segment=segment, offset=offset)

@@ -20,6 +20,7 @@ from batbench import schema
 from batbench.cameras import CameraRig, dlt_change_convention, dlt_to_camera, pixels_to_opencv
 from batbench.errors import CalibrationError, FormatError
 from batbench.io.dltdv import (
+    CustomMarker,
     read_dlt_coefficients,
     read_dltdv_points,
     read_easywand_profile,
@@ -47,6 +48,9 @@ class Recording:
         The points file's landmark names behind each ``marker``, in the same order.
     origin : str
         Pixel origin the points were read as.
+    custom_markers : tuple of CustomMarker
+        Markers the marker map declares on a segment (the model lacks them); give them to the
+        model with ``model.with_custom_markers(rec.model_custom_markers)``.
     """
 
     rig: CameraRig
@@ -54,11 +58,17 @@ class Recording:
     dlt_coefficients: np.ndarray
     landmarks: tuple[str, ...]
     origin: str
+    custom_markers: tuple = ()
+
+    @property
+    def model_custom_markers(self) -> list[tuple]:
+        """``(name, segment, offset)`` triples for :meth:`ArticulatedModel.with_custom_markers`."""
+        return [(c.name, c.segment, c.offset) for c in self.custom_markers]
 
 
 def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, fps=None,
                          origin="bottom-left", index_base=1, size=None, valid_markers=None,
-                         sigma_px=1.0) -> Recording:
+                         segments=None, sigma_px=1.0) -> Recording:
     """Read DLTdv points and DLT coefficients (and optionally an easyWand profile).
 
     Parameters
@@ -84,6 +94,8 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
         Image size in pixels, needed when no profile gives it.
     valid_markers : sequence of str, optional
         The model's marker names, to check the map against.
+    segments : sequence of str, optional
+        The model's segment labels, to check the map's custom markers against.
     sigma_px : float
         Standard deviation given to every digitised point, px.
     """
@@ -116,13 +128,14 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
     landmarks = list(pts.names)
     if marker_map is not None:
         mapping = read_marker_map(marker_map, valid_markers=valid_markers,
-                                  point_names=landmarks)
+                                  point_names=landmarks, segments=segments)
         keep = [landmarks.index(k) for k in mapping]
         uv = uv[:, :, keep]
         landmarks = list(mapping)
-        markers = list(mapping.values())
+        markers = [v.name if isinstance(v, CustomMarker) else v for v in mapping.values()]
+        custom = tuple(v for v in mapping.values() if isinstance(v, CustomMarker))
     else:
-        markers = landmarks
+        markers, custom = landmarks, ()
     if not markers:
         raise FormatError(f"{marker_map}: the marker map assigns none of the landmarks "
                           f"{pts.names}")
@@ -136,4 +149,4 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
         pixel_convention_of_file=f"origin {origin}, first pixel centre {index_base}",
         undistorted=int(profiles is not None))
     return Recording(rig=rig, observations=obs, dlt_coefficients=coefs_cv,
-                     landmarks=tuple(landmarks), origin=origin)
+                     landmarks=tuple(landmarks), origin=origin, custom_markers=custom)
