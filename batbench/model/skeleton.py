@@ -400,7 +400,7 @@ class ArticulatedModel:
         R, p = self.body_pose(q)
         return np.matmul(xyz_body, np.swapaxes(R, -1, -2)) + p[..., None, :]
 
-    def marker_positions(self, q, *, lengths=None, scale=None) -> np.ndarray:
+    def marker_positions(self, q, *, lengths=None, scale=None, offsets=None) -> np.ndarray:
         """World positions of the markers ``(..., n_marker, 3)``, metres.
 
         A marker sits on its skeleton point (a custom marker: on its segment's base, or the
@@ -417,13 +417,16 @@ class ArticulatedModel:
             Bone lengths, metres (default :attr:`default_lengths`).
         scale : (...) array_like, optional
             Overall size factor (see :meth:`segment_frames`).
+        offsets : (..., n_marker, 3) array_like, optional
+            Marker offsets to use instead of :attr:`offsets` (metres, segment frames).
         """
-        if self.marker_offsets is None and not self.custom_markers:
+        if self.marker_offsets is None and not self.custom_markers and offsets is None:
             pts, _ = self.points_body(q, lengths=lengths, scale=scale)   # the fast path
             return self.to_world(q, pts[..., self._marker_rows, :])
-        return self.to_world(q, self._markers_body(q, lengths=lengths, scale=scale))
+        return self.to_world(q, self._markers_body(q, lengths=lengths, scale=scale,
+                                                   offsets=offsets))
 
-    def _markers_body(self, q, *, lengths=None, scale=None) -> np.ndarray:
+    def _markers_body(self, q, *, lengths=None, scale=None, offsets=None) -> np.ndarray:
         """Markers in the body frame ``(..., n_marker, 3)`` with offsets and custom markers."""
         frames, origins, tips = self._chain(q, lengths=lengths, scale=scale, rotations=True)
         batch = origins.shape[:-3]
@@ -440,7 +443,8 @@ class ArticulatedModel:
         R = rot[..., self._marker_frame_index, :, :]            # -1: the identity, last
         factor = self.scale if scale is None else (
             self.scale * np.asarray(scale, dtype=float)[..., None, None])
-        return anchor + np.einsum("...ij,...j->...i", R, self.offsets * factor)
+        d = self.offsets if offsets is None else np.asarray(offsets, dtype=float)
+        return anchor + np.einsum("...ij,...j->...i", R, d * factor)
 
     def forward_kinematics(self, q, *, lengths=None, scale=None):
         """World frames of every segment: rotations ``(..., n_side, n_segment, 3, 3)``,

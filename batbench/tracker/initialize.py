@@ -32,7 +32,8 @@ from batbench.errors import InputError, NumericalError
 from batbench.model.rotations import matrix_to_quat, quat_multiply, rotvec_to_quat
 
 __all__ = ["InitialFit", "InitializationError", "fit_initial_pose", "check_clicks",
-           "kabsch", "body_pose_from_points", "RIGID_BODY_MARKERS"]
+           "drop_inconsistent_clicks", "kabsch", "body_pose_from_points", "rigidity_weights",
+           "RIGID_BODY_MARKERS"]
 
 
 class InitializationError(InputError):
@@ -64,6 +65,8 @@ class InitialFit:
     weak : tuple of str
         Joints the clicks determine only loosely (standard deviation above 10 degrees); the
         tracker refines them over the following frames.
+    dropped : tuple of str
+        Views dropped as epipolar-inconsistent (``inconsistent="drop"``), one message each.
     """
 
     q: np.ndarray
@@ -74,13 +77,18 @@ class InitialFit:
     rms_whitened: float
     unobserved: tuple[str, ...]
     weak: tuple[str, ...] = ()
+    dropped: tuple[str, ...] = ()
 
 
-def kabsch(source, target):
-    """Rotation ``R`` and translation ``t`` minimising ``|R source + t - target|`` ((n, 3) each)."""
+def kabsch(source, target, *, weights=None):
+    """Rotation ``R`` and translation ``t`` minimising ``sum w |R source + t - target|²``.
+
+    ``source`` and ``target`` are ``(n, 3)``; ``weights`` ``(n,)`` default to 1.
+    """
     source, target = np.asarray(source, float), np.asarray(target, float)
-    cs, ct = source.mean(0), target.mean(0)
-    u, _, vt = np.linalg.svd((source - cs).T @ (target - ct))
+    w = np.ones(len(source)) if weights is None else np.asarray(weights, float)
+    cs, ct = w @ source / w.sum(), w @ target / w.sum()
+    u, _, vt = np.linalg.svd(((source - cs) * w[:, None]).T @ (target - ct))
     d = np.sign(np.linalg.det(vt.T @ u.T))
     R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
     return R, ct - R @ cs
@@ -89,8 +97,41 @@ def kabsch(source, target):
 RIGID_BODY_MARKERS = ("body_front", "body_rear", "left_shoulder", "right_shoulder")
 
 
-def body_pose_from_points(model, xyz, *, scale=1.0):
-    """Neutral pose whose body-rigid markers best fit 3D points (Kabsch), or None.
+def rigidity_weights(model, q, joint_std, *, floor=0.002):
+    """How firmly each marker is held to the body frame: ``1 / (spread² + floor²)``, 1/m².
+
+    ``spread`` is how far (m, RMS) the marker moves in the body frame when the joints vary
+    about ``q`` with standard deviations ``joint_std`` (linearised). Body markers and joint
+    centres at the root of a limb (shoulders, hips) weigh most, wingtips least; any marker set
+    and any animal get their weights from the kinematic chain, not from a list of names.
+
+    Parameters
+    ----------
+    model : ArticulatedModel
+    q : (n_q,) array_like
+        Posture to linearise about (usually the pose prior's typical posture).
+    joint_std : float or (n_q - 7,) array_like
+        Spread of the joint angles, rad.
+    floor : float
+        Metres added in quadrature (the skin's own sliding).
+
+    Returns
+    -------
+    (n_marker,) ndarray
+    """
+    q = np.asarray(q, dtype=float)
+    n_joint = model.n_q - 7
+    std = np.broadcast_to(np.asarray(joint_std, dtype=float), (n_joint,))
+    eps = 1e-5
+    qs = np.repeat(q[None], n_joint, 0)
+    qs[np.arange(n_joint), 7 + np.arange(n_joint)] += eps
+    moved = (model.marker_positions(qs) - model.marker_positions(q)) / eps     # (J, M, 3)
+    spread2 = np.einsum("j,jmd->m", std**2, moved**2)
+    return 1.0 / (spread2 + floor**2)
+
+
+def body_pose_from_points(model, xyz, *, scale=1.0, q_ref=None, weights=None):
+    """Pose whose body best fits 3D markers (weighted Kabsch, joints held at ``q_ref``), or None.
 
     Parameters
     ----------
@@ -99,19 +140,33 @@ def body_pose_from_points(model, xyz, *, scale=1.0):
         Marker positions, metres, NaN where unknown.
     scale : float
         Size factor of the animal.
+    q_ref : (n_q,) array_like, optional
+        Joint angles of the posture to fit (default the neutral pose).
+    weights : (n_marker,) array_like, optional
+        Per-marker weights (:func:`rigidity_weights`); default: 1 on
+        :data:`RIGID_BODY_MARKERS`, 0 elsewhere (the markers fixed to the body).
 
     Returns
     -------
     (n_q,) ndarray or None
-        None when fewer than three of :data:`RIGID_BODY_MARKERS` are known.
+        None when fewer than three markers of positive weight are known, or they are collinear.
     """
     names = model.marker_names
-    ok = [names.index(n) for n in RIGID_BODY_MARKERS
-          if n in names and np.isfinite(xyz[names.index(n)]).all()]
-    if len(ok) < 3:
+    if weights is None:
+        weights = np.array([1.0 if n in RIGID_BODY_MARKERS else 0.0 for n in names])
+    xyz = np.asarray(xyz, dtype=float)
+    w = np.where(np.isfinite(xyz).all(-1), np.asarray(weights, dtype=float), 0.0)
+    ok = np.flatnonzero(w > 0)
+    if ok.size < 3:
         return None
-    q = model.neutral()
-    R, t = kabsch(model.marker_positions(q, scale=scale)[ok], np.asarray(xyz)[ok])
+    q = model.neutral() if q_ref is None else np.array(q_ref, dtype=float)
+    q[:3], q[3:7] = 0.0, [1.0, 0.0, 0.0, 0.0]
+    src, dst, w = model.marker_positions(q, scale=scale)[ok], xyz[ok], w[ok] / w[ok].max()
+    cs = w @ src / w.sum()
+    spread = np.linalg.svd((src - cs) * np.sqrt(w)[:, None], compute_uv=False)
+    if spread[1] < 1e-3 * spread[0] or spread[1] < 1e-4:      # collinear: a roll is free
+        return None
+    R, t = kabsch(src, dst, weights=w)
     q[:3], q[3:7] = t, matrix_to_quat(R)
     return q
 
@@ -156,7 +211,26 @@ def check_clicks(rig, uv, sigma, marker_names, *, max_epipolar_sigma=8.0):
         c, m = np.argwhere(bad_sigma)[0]
         raise InitializationError(f"click of marker {marker_names[m]!r} in camera "
                                   f"{rig.names[c]!r} needs a positive sigma, got {sigma[c, m]}")
-    distance = np.full((n_cam, n_marker), np.nan)
+    excess, dist = _epipolar_excess(rig, uv, sigma, max_epipolar_sigma)
+    if np.nanmax(excess, initial=-np.inf) > 0:
+        a, b, k = np.unravel_index(np.nanargmax(excess), excess.shape)
+        raise InitializationError(
+            f"click of marker {marker_names[k]!r} in camera {rig.names[b]!r} is "
+            f"{dist[a, b, k]:.1f} px from the epipolar line of its click in camera "
+            f"{rig.names[a]!r}; check that the same marker was clicked in both")
+    paired = np.isfinite(dist).any(0)
+    distance = np.full(paired.shape, np.nan)
+    distance[paired] = np.where(np.isfinite(dist), dist, -1.0).max(0)[paired]
+    return distance
+
+
+def _epipolar_excess(rig, uv, sigma, max_epipolar_sigma):
+    """Pairwise epipolar distances ``dist (C, C, M)`` px (of the click in camera b from the
+    line of camera a's click) and their excess over the tolerance; NaN where not both."""
+    n_cam, n_marker = uv.shape[:2]
+    clicked = np.isfinite(uv).all(-1)
+    dist = np.full((n_cam, n_cam, n_marker), np.nan)
+    excess = np.full((n_cam, n_cam, n_marker), np.nan)
     for a in range(n_cam):
         for b in range(n_cam):
             both = clicked[a] & clicked[b]
@@ -165,15 +239,48 @@ def check_clicks(rig, uv, sigma, marker_names, *, max_epipolar_sigma=8.0):
             line = epipolar_line(rig[a], rig[b], uv[a, both])          # in camera b
             d = np.abs(np.einsum("nk,nk->n", line[:, :2], uv[b, both]) + line[:, 2])
             d /= np.linalg.norm(line[:, :2], axis=1)
-            tol = max_epipolar_sigma * np.hypot(sigma[a, both], sigma[b, both])
-            if np.any(d > tol):
-                k = np.flatnonzero(both)[np.argmax(d - tol)]
-                raise InitializationError(
-                    f"click of marker {marker_names[k]!r} in camera {rig.names[b]!r} is "
-                    f"{d.max():.1f} px from the epipolar line of its click in camera "
-                    f"{rig.names[a]!r}; check that the same marker was clicked in both")
-            distance[b, both] = np.fmax(distance[b, both], d)
-    return distance
+            dist[a, b, both] = d
+            excess[a, b, both] = d - max_epipolar_sigma * np.hypot(sigma[a, both],
+                                                                   sigma[b, both])
+    return excess, dist
+
+
+def drop_inconsistent_clicks(rig, uv, sigma, marker_names, *, max_epipolar_sigma=8.0):
+    """Drop the views of a marker that disagree with its other views (epipolar check).
+
+    Of a marker seen in three or more cameras, the camera involved in most inconsistent pairs
+    (then the largest excess) is dropped, and the check repeated; of a marker whose two
+    remaining views disagree, both are dropped: nothing says which is right.
+
+    Returns
+    -------
+    uv : (n_camera, n_marker, 2) ndarray
+        The clicks with dropped views set to NaN.
+    dropped : tuple of str
+        One message per dropped view, naming marker, camera and distance.
+    """
+    uv = np.array(uv, dtype=float)
+    sigma = np.asarray(sigma, dtype=float)
+    dropped = []
+    while True:
+        excess, dist = _epipolar_excess(rig, uv, sigma, max_epipolar_sigma)
+        bad = np.nan_to_num(excess, nan=-1.0) > 0
+        if not bad.any():
+            return uv, tuple(dropped)
+        worst = np.where(bad, excess, -np.inf)
+        k = int(np.argmax(worst.max((0, 1))))                  # the worst marker first
+        pairs = bad[:, :, k] | bad[:, :, k].T
+        views = np.isfinite(uv[:, k]).all(-1)
+        if views.sum() > 2:
+            score = pairs.sum(1) + 1e-6 * np.maximum(worst[:, :, k], worst[:, :, k].T).max(1)
+            cams = [int(np.argmax(score))]
+        else:
+            cams = list(np.flatnonzero(views))
+        for c in cams:
+            d = np.nanmax(np.concatenate([dist[c, :, k], dist[:, c, k]]))
+            dropped.append(f"{marker_names[k]} in {rig.names[c]} ({d:.1f} px from the "
+                           "epipolar lines of its other views)")
+            uv[c, k] = np.nan
 
 
 def _project_markers(model, rig, q, scale):
@@ -202,7 +309,8 @@ def _fd_jacobian(fun, x, step):
 
 def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_std=1.0,
                      joint_prior_mean=0.0, scale_prior_std=0.2, q_guess=None,
-                     allow_unobserved=False, max_epipolar_sigma=8.0) -> InitialFit:
+                     allow_unobserved=False, max_epipolar_sigma=8.0, available=None,
+                     inconsistent="raise") -> InitialFit:
     """Fit the model to clicks and propagate their covariance (paper eq. 2–6).
 
     Parameters
@@ -227,6 +335,13 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
         Starting pose; by default from the triangulated clicks (body pose by Kabsch).
     allow_unobserved : bool
         Let the prior decide joints that no click determines instead of raising.
+    available : (n_marker,) array_like of bool, optional
+        The markers the recording has at all (default: all). A joint whose markers the
+        recording lacks is left to the prior and reported, never an error: nobody can click
+        a landmark that was not digitised.
+    inconsistent : {"raise", "drop"}
+        What an epipolar inconsistency does: raise naming the click, or drop the disagreeing
+        view (:func:`drop_inconsistent_clicks`) and report it in ``InitialFit.dropped``.
 
     Returns
     -------
@@ -238,7 +353,16 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     if uv.shape != (len(rig), model.n_marker, 2):
         raise InitializationError(f"clicks must have shape (n_camera={len(rig)}, "
                                   f"n_marker={model.n_marker}, 2); got {uv.shape}")
+    if inconsistent not in ("raise", "drop"):
+        raise InitializationError(f"inconsistent must be 'raise' or 'drop', got {inconsistent!r}")
+    dropped = ()
+    if inconsistent == "drop":
+        check_clicks(rig, uv, sigma, names, max_epipolar_sigma=np.inf)
+        uv, dropped = drop_inconsistent_clicks(rig, uv, sigma, names,
+                                               max_epipolar_sigma=max_epipolar_sigma)
     check_clicks(rig, uv, sigma, names, max_epipolar_sigma=max_epipolar_sigma)
+    available = np.ones(model.n_marker, bool) if available is None else np.asarray(available,
+                                                                                   bool)
     clicked = np.isfinite(uv).all(-1)
     views = clicked.sum(0)
     xyz_tri = triangulate(rig, uv)                                     # (M, 3), NaN if < 2 views
@@ -251,16 +375,22 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
         raise InitializationError("the joint prior needs positive standard deviations and "
                                   "finite means")
     if q_guess is None:
-        q0 = body_pose_from_points(model, xyz_tri)
+        # the body by weighted Kabsch: every triangulated marker counts, as firmly as the chain
+        # ties it to the body at the typical posture (body markers and shoulders most)
+        q_ref = model.neutral()
+        q_ref[7:] = prior_mean
+        weights = rigidity_weights(model, q_ref, np.minimum(prior_std, 1.0))
+        q0 = body_pose_from_points(model, xyz_tri, q_ref=q_ref, weights=weights)
         if q0 is None:
-            rigid = [names.index(n) for n in RIGID_BODY_MARKERS if n in names]
-            missing = [names[i] for i in rigid if views[i] < 2]
+            order = np.argsort(-weights)
+            wanted = [names[i] for i in order if available[i] and views[i] < 2][:4]
             raise InitializationError(
-                "too few markers to initialise the body pose: at least three of body_front, "
-                "body_rear, left_shoulder, right_shoulder must be clicked in two or more cameras; "
-                f"missing: {', '.join(missing)} (views: "
-                + ", ".join(f"{names[i]}={views[i]}" for i in rigid) + ")")
-        q0[7:] = prior_mean
+                "too few markers to initialise the body pose: at least three markers that are "
+                "not in one line, seen in two or more cameras, are needed (markers near the "
+                f"body count most); seen in two or more: {int((views >= 2).sum())}; click "
+                + (", ".join(wanted) if wanted else "more markers") + " in two or more cameras"
+                " (views: " + ", ".join(f"{names[i]}={views[i]}" for i in order[:6]
+                                        if available[i]) + ")")
     else:
         q0 = model.normalize(np.asarray(q_guess, dtype=float))
 
@@ -356,7 +486,7 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     # Missing markers are an error; a joint whose markers are all clicked but that the pose
     # leaves ambiguous (a nearly straight knee hides the hip's rotation) is only reported: the
     # prior holds it and the following frames determine it.
-    needed = _markers_for(model, q_star, unobserved_idx, views) if unobserved else []
+    needed = _markers_for(model, q_star, unobserved_idx, views, available) if unobserved else []
     if needed and not allow_unobserved:
         raise InitializationError(
             "too few markers to initialise: the clicks do not determine "
@@ -371,15 +501,16 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     residual[clicked] = res[clicked]
     rms = float(np.sqrt(np.mean((res[clicked] / sigma[clicked]) ** 2) / 2))  # per coordinate
     return InitialFit(q=q_star, scale=s_star, cov=cov, cov_clicks=cov_clicks,
-                      residual_px=residual, rms_whitened=rms, unobserved=unobserved, weak=weak)
+                      residual_px=residual, rms_whitened=rms, unobserved=unobserved, weak=weak,
+                      dropped=dropped)
 
 
-def _markers_for(model, q, joint_idx, views):
+def _markers_for(model, q, joint_idx, views, available):
     """Names (with their view counts) of markers whose position depends on the given joints."""
     eps = 1e-5
     base = model.marker_positions(q)
     qs = np.repeat(q[None], len(joint_idx), 0)
     qs[np.arange(len(joint_idx)), 7 + joint_idx] += eps
     moved = np.linalg.norm(model.marker_positions(qs) - base, axis=-1) > 1e-9   # (k, M)
-    idx = np.flatnonzero(moved.any(0) & (views < 2))
+    idx = np.flatnonzero(moved.any(0) & (views < 2) & available)
     return [f"{model.marker_names[i]} (seen in {views[i]})" for i in idx]

@@ -244,8 +244,11 @@ class Tracker:
                 raise InputError("Tracker without observations needs a sequence with frames")
             frames = np.arange(n)
             uv = np.full((n, C, M, 2), np.nan)
+            self._available = np.ones(M, bool)
             return frames, uv, np.full((n, C, M), np.nan), np.zeros((n, C, M), np.int8)
         cols = self._marker_columns(obs, "observations", InputError)
+        self._available = np.zeros(M, bool)       # the markers the recording has at all
+        self._available[cols] = True
         frames = np.asarray(obs[schema.FRAME].values)
         n = frames.size
         uv = np.full((n, C, M, 2), np.nan)
@@ -394,7 +397,10 @@ class Tracker:
                                estimate_scale=self.config.estimate_scale,
                                joint_prior_mean=self._joint_prior[0],
                                joint_prior_std=self._joint_prior[1], q_guess=q_guess,
-                               allow_unobserved=self.config.allow_unobserved)
+                               allow_unobserved=self.config.allow_unobserved,
+                               available=self._available, inconsistent="drop")
+        for d in fit.dropped:
+            self.messages.append(f"frame {int(self._obs[0][index])}: dropped the view of {d}")
         self._last_fit, self._init_clicks = fit, (index, uv, sig)
         n_q, lay = self.model.n_q, self.layout
         cov = np.zeros((lay.n_state, lay.n_state))
@@ -465,15 +471,24 @@ class Tracker:
         return uv, sig, index
 
     def _first_good_frame(self) -> int:
+        """The earliest frame observed nearly as well as the best one.
+
+        "Observed" counts the markers seen in two or more cameras; the frame chosen is the first
+        with at least ``min(config.min_markers_init, 80% of the best frame's count)``, so that
+        few leading frames are lost to a start on the single best frame.
+        """
         seen = np.isfinite(self._obs[1]).all(-1).sum(1) >= 2          # (F, M)
-        good = np.flatnonzero(seen.sum(1) >= self.config.min_markers_init)
-        if good.size == 0:
-            best = int(seen.sum(1).max()) if seen.size else 0
+        count = seen.sum(1)
+        best = int(count.max()) if count.size else 0
+        need = min(self.config.min_markers_init, int(np.ceil(0.8 * best)))
+        if best < 3:
             raise InitializationError(
-                f"no frame has {self.config.min_markers_init} markers seen in two or more "
-                f"cameras (the best has {best}); pass frame= and clicks=, or lower "
-                "TrackerConfig.min_markers_init")
-        return int(good[0])
+                f"no frame has three markers seen in two or more cameras (the best has {best}); "
+                "pass frame= and clicks=")
+        index = int(np.flatnonzero(count >= need)[0])
+        self.messages.append(f"starting at frame {int(self._obs[0][index])}: {int(count[index])} "
+                             f"markers seen in two or more cameras (the best frame has {best})")
+        return index
 
     # ------------------------------------------------------------------ the filter steps
     def _require(self, *stages):
