@@ -20,6 +20,8 @@ def test_round_trip_with_units_axes_and_gaps(tmp_path):
     path = tmp_path / "t.csv"
     rows = [",".join(f"{m}_{a}" for m in ("a", "b") for a in "XYZ")]
     rows += [",".join(" NaN " if np.isnan(v) else repr(float(v)) for v in r.ravel()) for r in xyz]
+    rows[2] = rows[2].rsplit(",", 1)[0] + ","                 # an empty cell is missing too
+    xyz[1, 1] = np.nan                  # ... and a point missing a coordinate is missing
     path.write_text("\n".join(rows) + "\n")
     t = read_marker_table(path, units="cm", axes=BROWN_TO_BATBENCH_AXES)
     assert t.names == ("a", "b")

@@ -107,12 +107,14 @@ def read_marker_table(path, *, units: str = "m", axes=None) -> MarkerTable:
         if len(cells) != len(header):
             raise FormatError(f"{path}: row {r} has {len(cells)} cells, the header "
                               f"{len(header)}")
-        try:
-            rows.append([float(c) for c in cells])
+        try:   # an empty cell is a marker not reconstructed, as NaN is (the Brown files end so)
+            rows.append([float(c) if c.strip() else np.nan for c in cells])
         except ValueError:
-            bad = next(c for c in cells if not _is_number(c))
+            bad = next(c for c in cells if c.strip() and not _is_number(c))
             raise FormatError(f"{path}: row {r} has {bad.strip()!r}, not a number") from None
-    xyz = np.array(rows).reshape(len(rows), len(names), 3) * _UNITS[units] @ R.T
+    xyz = np.array(rows).reshape(len(rows), len(names), 3) * _UNITS[units]
+    xyz[~np.isfinite(xyz).all(-1)] = np.nan          # a point missing a coordinate is missing
+    xyz = xyz @ R.T
     convention = f"file units {units} -> m" + ("" if axes is None else
                                                f"; world = {R.tolist()} @ file axes")
     return MarkerTable(names=tuple(names), xyz=xyz, convention=convention)

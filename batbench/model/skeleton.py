@@ -602,7 +602,7 @@ class ArticulatedModel:
             part.append(2)
         tris = np.array(tris, dtype=int).reshape(-1, 3)
         all_tris = np.concatenate([tris, sphere_tris + offset])
-        all_part = np.concatenate([part, np.zeros(len(sphere_tris), int)])
+        all_part = np.concatenate([np.asarray(part, dtype=int), np.zeros(len(sphere_tris), int)])
         # markers on the body surface are not vertices (-1); joint markers are
         marker_vertex = np.array([lookup[s] if s[0] is not None else -1 for s in self.marker_spec]
                                  + [-1] * len(self.custom_markers), dtype=int)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 
 import numpy as np
@@ -206,7 +206,9 @@ class TrackerConfig:
     ----------
     dynamics : {"constant_velocity", "constant_acceleration"}
         State model of eq. 7 (the second adds accelerations to the state).
-    process_noise : ProcessNoise
+    process_noise : ProcessNoise, optional
+        None (default) takes the one shipped for the tracker's model (``ProcessNoise()``'s
+        group defaults for a model without one), and the tracker's ``config`` then holds it.
     estimate_scale : bool
         Estimate an overall size factor of the animal at initialisation and hold it as a
         near-constant state.
@@ -269,7 +271,7 @@ class TrackerConfig:
     """
 
     dynamics: str = "constant_velocity"
-    process_noise: ProcessNoise = field(default_factory=lambda: ProcessNoise.for_model("bat52"))
+    process_noise: ProcessNoise | None = None
     estimate_scale: bool = True
     marker_sigma_px: float = 0.5
     click_sigma_px: float = 1.5
@@ -306,8 +308,12 @@ class TrackerConfig:
         """The configuration as TOML text (stored in the track file's ``config`` attribute)."""
         data = dataclasses.asdict(self)
         data["initial_velocity_std"] = list(self.initial_velocity_std)
-        data["process_noise"]["per_dof"] = dict(self.process_noise.per_dof)
-        data["process_noise"]["correlation"] = [list(c) for c in self.process_noise.correlation]
+        if self.process_noise is None:
+            del data["process_noise"]     # absent means "the model's"
+        else:
+            data["process_noise"]["per_dof"] = dict(self.process_noise.per_dof)
+            data["process_noise"]["correlation"] = [list(c)
+                                                    for c in self.process_noise.correlation]
         if self.pose_prior is None:
             del data["pose_prior"]        # TOML has no None: absent means "the model's"
         else:
@@ -317,10 +323,12 @@ class TrackerConfig:
     @classmethod
     def from_toml(cls, text: str) -> TrackerConfig:
         data = tomllib.loads(text)
-        noise = dict(data.pop("process_noise", {}))
-        noise["per_dof"] = tuple(noise.get("per_dof", {}).items())
-        noise["correlation"] = tuple(tuple(c) for c in noise.get("correlation", []))
-        noise = ProcessNoise(**noise)
+        noise = None
+        if "process_noise" in data:
+            noise = dict(data.pop("process_noise"))
+            noise["per_dof"] = tuple(noise.get("per_dof", {}).items())
+            noise["correlation"] = tuple(tuple(c) for c in noise.get("correlation", []))
+            noise = ProcessNoise(**noise)
         if "pose_prior" in data:
             data["pose_prior"] = PosePrior.from_dict(data["pose_prior"].get("per_dof", {}))
         if "initial_velocity_std" in data:

@@ -36,7 +36,7 @@ from batbench.filtering import smooth as rts_smooth
 from batbench.model import load as load_model
 from batbench.model.rotations import quat_to_euler
 from batbench.schema import Source
-from batbench.tracker.config import PosePrior, TrackerConfig
+from batbench.tracker.config import PosePrior, ProcessNoise, TrackerConfig
 from batbench.tracker.dynamics import (
     PoseConstraint,
     StateLayout,
@@ -186,6 +186,9 @@ class Tracker:
                                     else None)
         if self.config.pose_prior is None:
             self.config = replace(self.config, pose_prior=PosePrior.for_model(self.model.name))
+        if self.config.process_noise is None:
+            self.config = replace(self.config,
+                                  process_noise=ProcessNoise.for_model(self.model.name))
         self._set_dynamics()
         limits = self.model.limits if self.config.enforce_limits else None
         self._constraint = PoseConstraint(
