@@ -1,0 +1,192 @@
+"""benchmarks/real_data.py: its hiding protocol and scoring on synthetic truth with known answers,
+the DLTdv round trip it relies on, and one short end-to-end run on the shared real data.
+
+The end-to-end run skips, saying why, where ../shared/realdata is absent. Its tracker rows may
+be failure rows (today the tracker cannot initialise the body pose from one wing and trunk
+markers, issue #11); the test asserts that such a failure is reported as a row with the error
+message, and that the triangulation table is finite either way.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from batbench.cameras import camera_to_dlt, triangulate
+from batbench.io import (
+    load_dltdv_recording,
+    save_track,
+    write_dlt_coefficients,
+    write_dltdv_points,
+)
+from batbench.sim import corridor_rig
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.fixture(scope="module")
+def real_data():
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        yield importlib.import_module("real_data")
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+
+
+def _runs(mask):
+    """Lengths of the maximal runs of True in a 1D bool array."""
+    padded = np.concatenate([[False], mask, [False]]).astype(int)
+    edges = np.flatnonzero(np.diff(padded))
+    return edges[1::2] - edges[::2]
+
+
+# ------------------------------------------------------------------------------ protocol
+def test_hiding_takes_a_quarter_in_separate_runs_of_5_to_30(real_data):
+    available = np.ones((600, 3, 2), bool)
+    available[100:140, 0, 0] = False                    # a real gap in one series
+    hidden = real_data.hide_runs(available, rng=3)
+    assert not np.any(hidden & ~available)
+    fraction = hidden.sum(axis=0) / available.sum(axis=0)
+    assert np.all(fraction >= 0.25) and np.all(fraction < 0.25 + 5 / 560), fraction
+    for c in range(3):
+        for m in range(2):
+            if (c, m) == (0, 0):
+                continue                                # runs there may be cut by the gap
+            lengths = _runs(hidden[:, c, m])
+            assert lengths.min() >= 5 and lengths.max() <= 30, lengths
+    # reproducible, and another seed hides other frames
+    np.testing.assert_array_equal(hidden, real_data.hide_runs(available, rng=3))
+    assert not np.array_equal(hidden, real_data.hide_runs(available, rng=4))
+
+
+def test_hiding_a_short_series_stops(real_data):
+    available = np.zeros((40, 1), bool)
+    available[:3] = True                                # 3 observations: hide at least 1
+    hidden = real_data.hide_runs(available, rng=0)
+    assert 1 <= hidden.sum() <= 3
+
+
+def test_scores_have_known_answers(real_data):
+    reference = np.zeros((5, 2, 3))
+    reference[4, 1] = np.nan                            # no reference there: never scored
+    estimate = reference.copy()
+    estimate[:, 0, 0] = [0.001, 0.002, 0.003, np.nan, 0.004]   # marker a: errors 1 2 3 - 4 mm
+    estimate[:, 1, 2] = -0.010                          # marker b: 10 mm everywhere
+    hidden = np.zeros((5, 3, 2), bool)
+    hidden[:, 1, 0] = True                              # a hidden in one view, every frame
+    hidden[[0, 4], 2, 1] = True                         # b hidden at frames 0 and 4
+    mask = real_data.hidden_points(hidden, reference)
+    np.testing.assert_array_equal(mask, [[1, 1], [1, 0], [1, 0], [1, 0], [1, 0]])
+    score = real_data.score_points(estimate, reference, mask, ["a", "b"])
+    a, b = score["per_marker"]["a"], score["per_marker"]["b"]
+    assert (a["n"], a["recovered"], a["median_mm"]) == (5, 0.8, pytest.approx(2.5))
+    assert a["p95_mm"] == pytest.approx(np.percentile([1, 2, 3, 4], 95))
+    assert (b["n"], b["recovered"], b["median_mm"]) == (1, 1.0, pytest.approx(10.0))
+    assert score["overall"]["n"] == 6 and score["overall"]["recovered"] == pytest.approx(5 / 6)
+    # coverage counts every reference point, hidden or not: 9 references, 8 estimated
+    assert real_data.coverage(estimate, reference) == pytest.approx(8 / 9)
+    empty = real_data.score_points(estimate, reference, np.zeros((5, 2), bool), ["a", "b"])
+    assert empty["overall"] == {"n": 0, "recovered": None, "median_mm": None, "p95_mm": None}
+
+
+def test_marker_distances_and_bone_rows(real_data):
+    xyz = np.zeros((4, 2, 3))
+    xyz[:, 1, 0] = [0.030, 0.032, 0.034, np.nan]
+    d = real_data.marker_distances(xyz, ["shdR", "elbR"], real_data.BROWN_BONES)
+    assert list(d) == ["humerus"] and d["humerus"]["n"] == 3
+    assert d["humerus"]["mean_m"] == pytest.approx(0.032)
+    from batbench.model import load
+    model = load("bat52")
+    note = real_data._bone_rows(None, d, model)
+    assert "segment_length" in note["note"]
+    rows = real_data._bone_rows({"right_humerus": 0.0336}, d, model)
+    assert rows["humerus"]["relative_error"] == pytest.approx(0.05)
+    assert rows["humerus"]["model_default_m"] == pytest.approx(0.036)
+
+
+def test_a_track_file_is_scored_by_marker_name(real_data, tmp_path):
+    """A track written to NetCDF comes back at the right frames and markers."""
+    frames, markers = np.arange(2, 6), ["right_wrist", "sternum"]
+    truth = np.random.default_rng(0).normal(size=(8, 2, 3))
+    xyz = truth[frames] + [0.002, 0.0, 0.0]                    # 2 mm off, frames 2-5 only
+    ds = xr.Dataset(
+        {"q": (("frame", "dof"), np.zeros((4, 1))),
+         "joint_angle": (("frame", "angle"), np.zeros((4, 1))),
+         "marker_xyz": (("frame", "marker", "xyz_axis"), xyz),
+         "diverged": (("frame",), np.array([0, 1, 0, 0], np.int8))},
+        coords={"frame": frames, "marker": markers, "xyz_axis": ["x", "y", "z"]})
+    save_track(ds, tmp_path / "t.nc")
+    # landmark order differs from the track's marker order; one marker the track lacks
+    est, extras, lengths = real_data.track_xyz(tmp_path / "t.nc",
+                                               ["sternum", "right_wrist", "right_elbow"], 8)
+    assert extras == {"frames_tracked": 4, "diverged": 1} and lengths is None
+    np.testing.assert_allclose(est[frames, 0], xyz[:, 1])
+    assert np.isnan(est[:2]).all() and np.isnan(est[:, 2]).all()
+    run = real_data.TrackRun("ok", "batbench track ...", 0, 1.0, "wrote", tmp_path / "t.nc")
+    reference = truth[:, ::-1]
+    mask = np.ones((8, 2), bool)
+    row, _ = real_data._tracker_rows(run, ["sternum", "right_wrist"], reference,
+                                     {"hidden": mask}, 8, ["lmb", "wstR"])
+    assert row["hidden"]["overall"]["recovered"] == 0.5
+    assert row["hidden"]["overall"]["median_mm"] == pytest.approx(2.0)
+    assert row["coverage"] == 0.5
+
+
+def test_a_failing_track_command_is_a_row(real_data, tmp_path):
+    run = real_data.run_track(["--points", tmp_path / "absent.csv", "--calibration",
+                               tmp_path / "absent_dlt.csv", "--size", 64, 64],
+                              tmp_path / "out.nc", timeout=120)
+    assert run.status == "failed" and run.returncode == 2
+    assert "error" in run.message and "absent" in run.message
+    row, lengths = real_data._tracker_rows(run, [], None, {}, 0, [])
+    assert row["status"] == "failed" and lengths is None
+
+
+def test_the_dltdv_files_written_read_back_to_the_rig(tmp_path):
+    """The convention the benchmark writes (DLTdv8: top-left, 1-based) is the one it reads."""
+    rng = np.random.default_rng(1)
+    xyz = rng.uniform(-0.1, 0.1, size=(20, 3, 3)) + [0.0, 0.0, 1.0]
+    rig = corridor_rig(xyz, n_camera=4, size=(1024, 1024), rng=2)
+    uv = rig.project(xyz)                                       # (frame, camera, marker, 2)
+    write_dltdv_points(tmp_path / "xy.csv", ["a", "b", "c"], uv, origin="top-left",
+                       index_base=1)
+    write_dlt_coefficients(tmp_path / "dlt.csv", np.stack(
+        [camera_to_dlt(c, origin="top-left", index_base=1) for c in rig.cameras]))
+    rec = load_dltdv_recording(tmp_path / "xy.csv", tmp_path / "dlt.csv", origin="top-left",
+                               size=(1024, 1024))
+    obs = rec.observations["uv"].transpose("frame", "camera", "marker", "uv_axis").values
+    np.testing.assert_allclose(obs, uv, atol=1e-6)              # %.6f in the file
+    np.testing.assert_allclose(triangulate(rec.rig, obs), xyz, atol=1e-6)
+
+
+# ------------------------------------------------------------------------------ end to end
+def test_short_end_to_end_run_gives_a_finite_table(real_data, realdata_dir, capsys):
+    report = real_data.main(["--fast", "--frames", "100", "--realdata", str(realdata_dir),
+                             "--json"])
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == json.loads(
+        json.dumps(report))
+    (brown,) = report["brown_bat_3d"]
+    assert brown["frames"] == 100 and "str" in brown["markers"]
+    (bird,) = report["starling"]
+    for part in (brown, bird):
+        assert 0.25 <= part["hidden_fraction"] < 0.30
+        assert part["hidden_points"] > part["fully_hidden_points"] > 0
+        tri = part["triangulation"]
+        assert 0 < tri["coverage"] < 1
+        hidden = tri["hidden"]["overall"]
+        assert np.isfinite([hidden["recovered"], hidden["median_mm"], hidden["p95_mm"]]).all()
+        assert tri["fully_hidden"]["overall"]["recovered"] == 0.0   # < 2 views: none
+        track = part["tracker_filtered"]
+        assert track["status"] in ("ok", "failed")
+        if track["status"] == "failed":
+            assert "error" in track["message"] or "timed out" in track["message"]
+        else:
+            assert np.isfinite(track["hidden"]["overall"]["recovered"])
+    # 0.7 px of noise at these focal lengths: triangulation is well under a millimetre
+    assert brown["triangulation"]["hidden"]["overall"]["median_mm"] < 1.0
