@@ -25,6 +25,11 @@ file's own convention (DLTdv7: origin bottom-left, 1-based), and the flight trac
 reconstruction from all the clicks); per-frame triangulation of the hidden data is DLTdv's own
 least squares (:func:`batbench.cameras.dlt_triangulate`) with the lab's coefficients.
 
+**control** — the bundled simulated sample's true markers (all 32 of ``bat52``) through the
+very chain of the Brown part: a positive control of the files, conventions and scoring, and of
+what the tracker gives when it can start. The animal is the tracker's own model, so it flatters
+the tracker; it is not a result about real animals.
+
 Protocol (fixed; the seed is the only choice)
 ---------------------------------------------
 * **Hiding** (:func:`hide_runs`): independently for every (camera, marker) series, runs of
@@ -47,7 +52,7 @@ A tracker run that exits non-zero (or times out) gives a failure row with its la
 the triangulation rows are scored regardless.
 
 Usage: ``python benchmarks/real_data.py [--flights 1 2 3 4] [--seeds 0] [--frames N] [--fast]
-[--parts brown starling] [--no-smooth] [--track-args "--allow-unobserved"] [--keep DIR]
+[--parts brown starling control] [--no-smooth] [--track-args "--allow-unobserved"] [--keep DIR]
 [--json]``
 """
 
@@ -81,6 +86,7 @@ from batbench.io import (
 from batbench.sim import corridor_rig
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "sample_flight"
 
 HIDE_FRACTION = 0.25
 RUN_FRAMES = (5, 30)          # shortest and longest hidden run, frames (inclusive)
@@ -375,8 +381,36 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
     reference = np.stack([table[n] for n in names], axis=1)
     if frames is not None:
         reference = reference[:frames]
+    result = {"flight": flight, "seed": seed}
+    result.update(markers_through_rig(
+        reference, {n: BROWN_MAP[n] for n in names}, np.random.default_rng([seed, 0, flight]),
+        bones=BROWN_BONES, smooth=smooth, track_args=track_args, workdir=workdir,
+        timeout=timeout))
+    return result
+
+
+def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, track_args=(),
+                        workdir, timeout=1800.0):
+    """3D markers through a simulated rig, hidden, written as DLTdv files, tracked and scored.
+
+    Parameters
+    ----------
+    reference : (n_frame, n_marker, 3) array_like
+        The 3D markers, metres, batbench axes; NaN where there is none (missing in every view).
+    mapping : dict
+        Landmark name -> model marker name or custom-marker table, one per marker, in order.
+    rng : numpy.random.Generator
+        Spawns the rig's variation, the pixel noise and the hiding.
+    bones : dict, optional
+        Segment -> (base landmark, tip landmark) whose distances the track's bone lengths are
+        compared with.
+
+    Other parameters are :func:`brown_flight`'s. Returns the rows of one flight.
+    """
+    names = list(mapping)
+    reference = np.asarray(reference, dtype=float)
     n_frame = len(reference)
-    rng_rig, rng_noise, rng_hide = np.random.default_rng([seed, 0, flight]).spawn(3)
+    rng_rig, rng_noise, rng_hide = rng.spawn(3)
     rig = corridor_rig(reference, n_camera=4, size=IMAGE_SIZE, rng=rng_rig)
     uv = rig.project(reference)                                  # (frame, camera, marker, 2)
     uv = uv + rng_noise.normal(scale=NOISE_PX, size=uv.shape)
@@ -384,12 +418,16 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
     hidden = hide_runs(available, rng=rng_hide)
     uv_kept = np.where(hidden[..., None], np.nan, uv)
 
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
     points, coefs, mapfile = (workdir / "xypts.csv", workdir / "dltCoefs.csv",
                               workdir / "map.toml")
+    # DLTdv8's convention (origin top-left, first pixel centre 1) for points and coefficients
+    # alike, hence --origin top-left below (the command's default is DLTdv 5-7's bottom-left)
     write_dltdv_points(points, names, uv_kept, origin="top-left", index_base=1)
     write_dlt_coefficients(coefs, np.stack([camera_to_dlt(c, origin="top-left", index_base=1)
                                             for c in rig.cameras]))
-    _write_marker_map(mapfile, {n: BROWN_MAP[n] for n in names})
+    _write_marker_map(mapfile, mapping)
 
     # the baseline reads the files back, as the CLI does, and triangulates frame by frame
     rec = load_dltdv_recording(points, coefs, origin="top-left", size=IMAGE_SIZE)
@@ -399,25 +437,48 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
     scored = hidden_points(hidden, reference)
     masks = {"hidden": scored, "fully_hidden": scored & (views < 2)}
     result = {
-        "flight": flight, "seed": seed, "frames": n_frame, "markers": names,
+        "frames": n_frame, "markers": names,
         "observations_2d": int(available.sum()), "hidden_2d": int(hidden.sum()),
         "hidden_fraction": float(hidden.sum() / available.sum()),
         "hidden_points": int(scored.sum()), "fully_hidden_points": int(masks["fully_hidden"].sum()),
         "triangulation": {"coverage": coverage(tri, reference),
                           **{k: score_points(tri, reference, m, names) for k, m in masks.items()}},
     }
-    markers = [_model_name(BROWN_MAP[n]) for n in names]
+    markers = [_model_name(mapping[n]) for n in names]
     base = ["--points", points, "--calibration", coefs, "--marker-map", mapfile, "--fps",
             BROWN_FPS, "--origin", "top-left", "--size", *IMAGE_SIZE, *track_args]
-    distances = marker_distances(reference, names, BROWN_BONES)
+    distances = marker_distances(reference, names, bones or {})
     default = batbench.model.load("bat52")
     for variant in ("filtered", "smoothed") if smooth else ("filtered",):
         extra = ["--smooth"] if variant == "smoothed" else []
         run = run_track([*base, *extra], workdir / f"{variant}.nc", timeout=timeout)
         row, lengths = _tracker_rows(run, markers, reference, masks, n_frame, names)
-        if run.status == "ok":
+        if run.status == "ok" and bones:
             row["bone_lengths"] = _bone_rows(lengths, distances, default)
         result[f"tracker_{variant}"] = row
+    return result
+
+
+def control_flight(seed, *, frames=None, smooth=True, track_args=(), workdir, timeout=1800.0):
+    """The bundled simulated sample's true markers through the same chain: a positive control.
+
+    All 32 ``bat52`` markers of ``data_samples/sample_flight/truth.nc``, mapped one to one
+    (no custom markers), go through :func:`markers_through_rig` exactly as a Brown flight. The
+    animal is the tracker's own model, so the figures flatter it; they show that the files,
+    conventions and scoring of this benchmark work when the tracker can start, and what it
+    gives there. Not a result about real animals.
+    """
+    import xarray as xr
+
+    with xr.open_dataset(SAMPLE / "truth.nc") as truth:
+        names = [str(m) for m in truth["marker"].values]
+        reference = truth["marker_xyz"].transpose("frame", "marker", "xyz_axis").values
+    if frames is not None:
+        reference = reference[:frames]
+    result = {"flight": "sample (simulated, bat52)", "seed": seed}
+    result.update(markers_through_rig(
+        reference, {n: n for n in names}, np.random.default_rng([seed, 2, 0]),
+        smooth=smooth, track_args=track_args, workdir=workdir, timeout=timeout))
     return result
 
 
@@ -552,8 +613,9 @@ def _print(results):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--parts", nargs="*", default=["brown", "starling"],
-                        choices=["brown", "starling"])
+    parser.add_argument("--parts", nargs="*", default=["brown", "starling", "control"],
+                        choices=["brown", "starling", "control"],
+                        help="control: the bundled simulated sample through the Brown chain")
     parser.add_argument("--flights", type=int, nargs="*", default=[1, 2, 3, 4],
                         help="Brown flights (BatData_Riskin_Cynopterus_0N.csv)")
     parser.add_argument("--seeds", type=int, nargs="*", default=[0])
@@ -592,6 +654,11 @@ def main(argv=None):
         if "starling" in args.parts:
             results["starling"] = [starling(s, workdir=root / f"starling_{s}", **common)
                                    for s in args.seeds]
+        if "control" in args.parts:
+            del common["realdata"]
+            results["control"] = [control_flight(s, frames=args.frames,
+                                                 workdir=root / f"control_{s}", **common)
+                                  for s in args.seeds]
     if args.json:
         print(json.dumps(results))
     else:

@@ -168,7 +168,7 @@ def test_the_dltdv_files_written_read_back_to_the_rig(tmp_path):
 # ------------------------------------------------------------------------------ end to end
 def test_short_end_to_end_run_gives_a_finite_table(real_data, realdata_dir, capsys):
     report = real_data.main(["--fast", "--frames", "100", "--realdata", str(realdata_dir),
-                             "--json"])
+                             "--parts", "brown", "starling", "--json"])
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == json.loads(
         json.dumps(report))
     (brown,) = report["brown_bat_3d"]
@@ -190,3 +190,21 @@ def test_short_end_to_end_run_gives_a_finite_table(real_data, realdata_dir, caps
             assert np.isfinite(track["hidden"]["overall"]["recovered"])
     # 0.7 px of noise at these focal lengths: triangulation is well under a millimetre
     assert brown["triangulation"]["hidden"]["overall"]["median_mm"] < 1.0
+
+
+def test_the_chain_works_where_the_tracker_can_start(real_data, capsys):
+    """Positive control: the simulated sample's 32 true markers through the Brown chain.
+
+    The tracker is given its own model's animal here (flattering); what is checked is the
+    chain: rig, noise, hiding, DLTdv files, ``--origin top-left``, the CLI and the scoring.
+    """
+    report = real_data.main(["--fast", "--frames", "60", "--parts", "control", "--json"])
+    capsys.readouterr()
+    (row,) = report["control"]
+    track = row["tracker_filtered"]
+    assert track["status"] == "ok", track["message"]
+    assert track["frames_tracked"] == 60 and track["coverage"] == 1.0
+    hidden = track["hidden"]["overall"]
+    assert hidden["recovered"] == 1.0 and hidden["median_mm"] < 1.0, hidden
+    assert track["fully_hidden"]["overall"]["recovered"] == 1.0
+    assert row["triangulation"]["fully_hidden"]["overall"]["recovered"] == 0.0
