@@ -449,6 +449,12 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
             BROWN_FPS, "--origin", "top-left", "--size", *IMAGE_SIZE, *track_args]
     distances = marker_distances(reference, names, bones or {})
     default = batbench.model.load("bat52")
+    if bones:
+        # the data's side of the comparison, reported whether or not the tracker runs
+        result["bone_lengths_data"] = {
+            seg: {**d, "model_default_m": float(
+                default.default_lengths[default.segment_names.index(seg)])}
+            for seg, d in distances.items()}
     for variant in ("filtered", "smoothed") if smooth else ("filtered",):
         extra = ["--smooth"] if variant == "smoothed" else []
         run = run_track([*base, *extra], workdir / f"{variant}.nc", timeout=timeout)
@@ -599,6 +605,9 @@ def _print(results):
                 print(f"  {name:17s} coverage {m['coverage']:.1%} | hidden: "
                       f"{_fmt(m['hidden']['overall'])} | fully hidden: "
                       f"{_fmt(m['fully_hidden']['overall'])}")
+            for seg, b in r.get("bone_lengths_data", {}).items():
+                print(f"  data {seg:14s} {b['mean_m'] * 1000:5.1f} +- {b['sd_m'] * 1000:4.1f} mm "
+                      f"(bat52 default {b['model_default_m'] * 1000:.1f} mm)")
             for name in ("tracker_filtered", "tracker_smoothed"):
                 bones = r.get(name, {}).get("bone_lengths")
                 if isinstance(bones, dict) and "note" in bones:

@@ -188,6 +188,10 @@ def test_short_end_to_end_run_gives_a_finite_table(real_data, realdata_dir, caps
             assert "error" in track["message"] or "timed out" in track["message"]
         else:
             assert np.isfinite(track["hidden"]["overall"]["recovered"])
+    # the data's side of the bone comparison is there whether or not the tracker ran;
+    # the README's shoulder-elbow distance of this species is 3.5-3.7 cm (flights 01-04)
+    humerus = brown["bone_lengths_data"]["humerus"]
+    assert 0.03 < humerus["mean_m"] < 0.04 and humerus["model_default_m"] == 0.036
     # 0.7 px of noise at these focal lengths: triangulation is well under a millimetre
     assert brown["triangulation"]["hidden"]["overall"]["median_mm"] < 1.0
 
