@@ -120,11 +120,17 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
                    help="initialise even when the clicks leave some joints undetermined "
                         "(they keep the prior)")
     p.add_argument("--model", default="bat52", help="articulated model (default bat52)")
+    p.add_argument("--animal", metavar="ANIMAL.toml",
+                   help="bone lengths and marker offsets of this bat, from an earlier track "
+                        "(RESULT.animal.toml); default: estimate them from this recording")
+    p.add_argument("--no-personalise", action="store_true",
+                   help="use the model's own bone lengths and marker positions")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _track(args: argparse.Namespace) -> int:
     from dataclasses import replace
+    from pathlib import Path
 
     from batbench.errors import InputError
     from batbench.model import load
@@ -149,7 +155,8 @@ def _track(args: argparse.Namespace) -> int:
         config = replace(config, min_markers_init=min(config.min_markers_init, n_mapped))
         tracker = Tracker(model=model, config=config, rig=rec.rig,
                           observations=rec.observations, fps=rec.observations.attrs["fps"],
-                          title=f"batbench track of {args.points}")
+                          title=f"batbench track of {args.points}", animal=args.animal,
+                          personalise=False if args.no_personalise else "auto")
     elif args.sequence:
         from batbench.io import open_sequence
 
@@ -164,10 +171,17 @@ def _track(args: argparse.Namespace) -> int:
             evidence = ImageEvidence()
         elif seq.observations is None:
             raise InputError(f"{args.sequence}: --mode markers needs observations.nc")
-        tracker = Tracker(seq, model=model, config=config, evidence=evidence)
+        tracker = Tracker(seq, model=model, config=config, evidence=evidence, animal=args.animal,
+                          personalise=False if args.no_personalise or mode == "images"
+                          else "auto")
     else:
         raise InputError("give a SEQUENCE folder, or --points and --calibration")
+    for message in tracker.messages:
+        print(message)
+    n_before = len(tracker.messages)
     fit = tracker.initialize(frame=args.start)
+    for message in tracker.messages[n_before:]:
+        print(message)
     print(f"initialised at frame {tracker.frame}: scale {fit.scale:.3f}, click residual "
           f"{fit.rms_whitened:.2f} sigma (rms)")
     if fit.unobserved:
@@ -180,6 +194,14 @@ def _track(args: argparse.Namespace) -> int:
     if args.smooth:
         ds = tracker.smooth()
     tracker.save(args.out, smoothed=args.smooth)
+    if tracker.personalisation is not None:
+        from batbench.io import write_animal
+
+        p = tracker.personalisation
+        animal = write_animal(Path(args.out).with_suffix(".animal.toml"), p.model,
+                              lengths_std=p.lengths_std, offsets_std=p.offsets_std,
+                              note=f"personalised from {args.points or args.sequence}")
+        print(f"wrote {animal} (reuse it for this bat's other flights with --animal)")
     tracked = int(ds["q"].notnull().all("dof").sum())
     print(f"wrote {args.out}: {tracked} frames tracked, {int(ds['diverged'].sum())} flagged, "
           f"mean NIS per measurement {float((ds['nis'] / ds['n_measurements']).mean()):.2f}")

@@ -14,6 +14,7 @@ DESIGN.md's data contract live in exactly one file. Glossary of dimensions:
 ``xyz_axis``    ``["x", "y", "z"]`` world axes, metres
 ``uv_axis``     ``["u", "v"]`` OpenCV pixels (top-left origin, 0-based pixel centres)
 ``uv_axis_col`` second axis of a 2x2 pixel covariance
+``segment``     bone names of the model (``humerus``, ``radius`` ...), shared by both sides
 ==============  ==========================================================================
 """
 
@@ -27,13 +28,15 @@ import xarray as xr
 
 __all__ = [
     "FRAME", "TIME", "CAMERA", "MARKER", "DOF", "ANGLE", "STATE", "STATE_COL", "XYZ_AXIS",
-    "UV_AXIS", "UV_AXIS_COL", "Source", "VARIABLES", "observations_dataset", "truth_dataset",
+    "UV_AXIS", "UV_AXIS_COL", "SEGMENT", "Source", "VARIABLES", "observations_dataset",
+    "truth_dataset",
     "annotate", "global_attrs", "coordinates", "PIXEL_CONVENTION",
 ]
 
 FRAME, TIME, CAMERA, MARKER = "frame", "time", "camera", "marker"
 DOF, ANGLE, STATE, STATE_COL = "dof", "angle", "state", "state_col"
 XYZ_AXIS, UV_AXIS, UV_AXIS_COL = "xyz_axis", "uv_axis", "uv_axis_col"
+SEGMENT = "segment"
 PIXEL_CONVENTION = "opencv: origin top-left, u right, v down, pixel centres at integers, 0-based"
 
 
@@ -84,6 +87,15 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
     "log_likelihood": ((FRAME,), "1", "log-likelihood of the measurements of the frame"),
     "diverged": ((FRAME,), "1", "innovation failed the consistency gate (1) or not (0)"),
     "bone_length": ((FRAME, "segment"), "m", "estimated bone length"),
+    # the animal filmed (truth: the simulated animal; track: personalisation's estimate)
+    "segment_length": ((SEGMENT,), "m", "bone length of the animal (both sides)"),
+    "segment_length_std": ((SEGMENT,), "m", "standard deviation of the estimated bone length"),
+    "marker_offset": ((MARKER, XYZ_AXIS), "m", "skin-marker offset from its skeleton point, "
+                                               "in its segment's frame"),
+    "marker_offset_std": ((MARKER, XYZ_AXIS), "m", "standard deviation of the estimated "
+                                                   "skin-marker offset"),
+    "camera_sigma": ((CAMERA,), "pixel", "2D noise of the camera's measurements about the "
+                                         "model, estimated from the recording"),
     # initialisation clicks (observations.nc; the frame clicked is the attribute click_frame)
     "click_uv": ((CAMERA, MARKER, UV_AXIS), "pixel", "2D marker position clicked for the "
                                                     "initialisation (NaN = not clicked)"),

@@ -70,10 +70,10 @@ def test_track_dltdv_recording_matches_the_sequence(sequence, dltdv_files, tmp_p
     assert main(["track", "--points", str(d / "xypts.csv"), "--calibration",
                  str(d / "dltCoefs.csv"), "--profile", str(d / "profile.txt"), "--marker-map",
                  str(d / "map.toml"), "--fps", "1000", "--out", str(out_points),
-                 "--quiet"]) == 0
+                 "--quiet", "--no-personalise"]) == 0
     out_seq = tmp_path / "seq.nc"
     assert main(["track", str(sequence.path), "--mode", "markers", "--out", str(out_seq),
-                 "--quiet"]) == 0
+                 "--quiet", "--no-personalise"]) == 0
     a, b = open_track(out_points), open_track(out_seq)
     assert list(a.marker.values) == list(b.marker.values)
     # the initialisations differ (clicks vs the first observed frame), so compare later frames
@@ -129,3 +129,44 @@ def test_starling_recording_reproduces_the_lab_3d(realdata_dir):
     # the linear triangulation of the decomposed cameras agrees to a fraction of a millimetre
     lin = triangulate_markers(rec.rig, uv)
     assert np.nanmedian(np.abs(lin - ref.xyz)) < 2e-4
+
+
+def test_track_twelve_markers_and_a_custom_body_marker(sequence, dltdv_files, tmp_path,
+                                                       capsys):
+    """A real lab's kind of marker set: no body markers of the model, one landmark the model
+    lacks (here the sim's body_front, declared as a custom marker whose position is unknown);
+    it starts without options, personalises, and the animal file is reused."""
+    d = dltdv_files
+    markers = list(sequence.observations.marker.values)
+    keep = [f"{s}_{m}" for s in ("left", "right")
+            for m in ("d3_tip", "wrist", "d5_tip", "elbow", "shoulder", "ankle")]
+    lines = ["[markers]"] + [f'pt{markers.index(m) + 1} = "{m}"' for m in keep]
+    lines.append(f'pt{markers.index("body_front") + 1} = {{ segment = "body", name = "front" }}')
+    (tmp_path / "map.toml").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "r.nc"
+    args = ["track", "--points", str(d / "xypts.csv"), "--calibration", str(d / "dltCoefs.csv"),
+            "--profile", str(d / "profile.txt"), "--marker-map", str(tmp_path / "map.toml"),
+            "--fps", "1000", "--quiet"]
+    assert main([*args, "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "personalised on" in text and "starting at frame" in text
+    ds = open_track(out)
+    assert int(ds.q.notnull().all("dof").sum()) == 40 and int(ds.diverged.sum()) <= 2
+    assert "front" in ds.marker.values
+    # the markers, the custom one too, follow the truth; (its offset in the body frame is not
+    # compared: without body markers of the model, the body's pitch about the shoulders is
+    # held by the pose prior alone, and the offset turns with it)
+    truth = sequence.truth.marker_xyz.sel(marker=[*keep, "body_front"]).values
+    err = np.linalg.norm(ds.marker_xyz.sel(marker=[*keep, "front"]).values - truth, axis=-1)
+    assert np.median(err) < 0.0015
+    assert np.median(err[:, -1]) < 0.0015
+    animal = out.with_suffix(".animal.toml")
+    assert animal.exists()
+    again = tmp_path / "again.nc"
+    assert main([*args, "--out", str(again), "--animal", str(animal)]) == 0
+    np.testing.assert_allclose(open_track(again).segment_length.values,
+                               ds.segment_length.values)
+    bad = tmp_path / "bad_map.toml"
+    bad.write_text('[markers]\npt1 = { segment = "wing", name = "x" }\n')
+    assert main([*args[:7], str(bad), *args[8:], "--out", str(again)]) == 2
+    assert "segment 'wing'" in capsys.readouterr().err

@@ -7,6 +7,7 @@ The full accuracy runs (bundled sample and other seeds, 240 frames) are in
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import netCDF4
 import numpy as np
@@ -277,3 +278,33 @@ def test_open_track_names_what_is_wrong(tmp_path):
     xr.Dataset({"x": ("t", np.arange(3.0))}).to_netcdf(tmp_path / "other.nc")
     with pytest.raises(FormatError, match=r"not a batbench track \(missing q, joint_angle"):
         open_track(tmp_path / "other.nc")
+
+
+def test_restart_after_divergence_recovers_the_animal():
+    """The animal jumps 4.5 cm (in 3D, seen consistently by every camera) at frame 60: the
+    filter flags the frames it cannot follow, re-initialises from the frame's observations
+    after ``restart_after`` of them, records where, tracks on, and the smoother handles the
+    break."""
+    seq = open_sequence(Path(__file__).resolve().parents[1] / "data_samples" / "sample_flight")
+    obs = seq.observations.copy(deep=True)
+    uv = obs.uv.transpose("frame", "camera", "marker", "uv_axis").values.copy()
+    xyz = seq.truth.marker_xyz.values[60:] + [0.0, 0.04, 0.02]
+    uv[60:] = np.where(np.isfinite(uv[60:]), seq.rig.project(xyz), np.nan)
+    obs["uv"] = (("frame", "camera", "marker", "uv_axis"), uv)
+    tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps)
+    tracker.initialize()
+    ds = tracker.run(stop=90, progress=False)
+    restarted = np.flatnonzero(ds.restarted.values)
+    assert restarted.size == 1 and 60 < restarted[0] <= 60 + 2 * tracker.config.restart_after
+    assert ds.diverged.values[60:restarted[0] + 1].all()
+    assert not ds.diverged.values[restarted[0] + 1:90].any()
+    assert np.nanmedian(ds.reprojection_error.values[restarted[0] + 1:90]) < 0.5
+    assert any("re-initialised" in m for m in tracker.messages)
+    smoothed = tracker.smooth()
+    assert int(smoothed.q.notnull().all("dof").sum()) == 90
+    # without restarts the same flight stays lost
+    tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps,
+                      config=TrackerConfig(restart_after=0))
+    tracker.initialize()
+    ds = tracker.run(stop=90, progress=False)
+    assert ds.restarted.sum() == 0 and ds.diverged.values[80:90].sum() >= 5

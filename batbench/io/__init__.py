@@ -3,6 +3,8 @@
 A plain list of re-exports (``name as name`` marks them public for linters and type checkers).
 """
 
+from batbench.io.animal import read_animal as read_animal
+from batbench.io.animal import write_animal as write_animal
 from batbench.io.calibration import check_camera_count as check_camera_count
 from batbench.io.calibration import read_calibration as read_calibration
 from batbench.io.calibration import read_calibration_metadata as read_calibration_metadata

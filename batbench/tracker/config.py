@@ -265,7 +265,13 @@ class TrackerConfig:
         Most linearisations of such an update.
     min_markers_init : int
         ``initialize()`` without a frame takes the first frame with at least this many markers
-        seen in two or more cameras.
+        seen in two or more cameras, or 80% of the best frame's count where that is fewer.
+    restart_after : int
+        After this many consecutive diverged frames the filter re-initialises from the frame's
+        own observations (recorded in ``restarted``); 0 never does.
+    noise_from_data : bool
+        With personalisation, imported observations take each camera's 2D noise estimated
+        from the recording (the bundle adjustment's residuals) instead of their own sigma.
     allow_unobserved : bool
         Let the prior decide joints the initial clicks do not determine instead of raising.
     """
@@ -292,6 +298,8 @@ class TrackerConfig:
     max_iterations: int = 8
     min_markers_init: int = 20
     allow_unobserved: bool = False
+    noise_from_data: bool = True
+    restart_after: int = 3
 
     def __post_init__(self):
         if self.dynamics not in ("constant_velocity", "constant_acceleration"):

@@ -310,7 +310,7 @@ def _fd_jacobian(fun, x, step):
 def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_std=1.0,
                      joint_prior_mean=0.0, scale_prior_std=0.2, q_guess=None,
                      allow_unobserved=False, max_epipolar_sigma=8.0, available=None,
-                     inconsistent="raise") -> InitialFit:
+                     inconsistent="raise", n_starts=6, start_postures=None) -> InitialFit:
     """Fit the model to clicks and propagate their covariance (paper eq. 2–6).
 
     Parameters
@@ -342,6 +342,11 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     inconsistent : {"raise", "drop"}
         What an epipolar inconsistency does: raise naming the click, or drop the disagreeing
         view (:func:`drop_inconsistent_clicks`) and report it in ``InitialFit.dropped``.
+    n_starts : int
+        Without ``q_guess``: joint postures tried as starts of the body's rigid fit, the
+        prior's mean and ``n_starts - 1`` draws from the prior (seeded, so reproducible).
+    start_postures : sequence of (n_q - 7,) array_like, optional
+        The joint postures to try instead (e.g. a neighbouring frame's fit).
 
     Returns
     -------
@@ -374,63 +379,81 @@ def fit_initial_pose(model, rig, uv, sigma, *, estimate_scale=True, joint_prior_
     if not (np.all(prior_std > 0) and np.all(np.isfinite(prior_mean))):
         raise InitializationError("the joint prior needs positive standard deviations and "
                                   "finite means")
-    if q_guess is None:
-        # the body by weighted Kabsch: every triangulated marker counts, as firmly as the chain
-        # ties it to the body at the typical posture (body markers and shoulders most)
-        q_ref = model.neutral()
-        q_ref[7:] = prior_mean
-        weights = rigidity_weights(model, q_ref, np.minimum(prior_std, 1.0))
-        q0 = body_pose_from_points(model, xyz_tri, q_ref=q_ref, weights=weights)
-        if q0 is None:
-            order = np.argsort(-weights)
-            wanted = [names[i] for i in order if available[i] and views[i] < 2][:4]
-            raise InitializationError(
-                "too few markers to initialise the body pose: at least three markers that are "
-                "not in one line, seen in two or more cameras, are needed (markers near the "
-                f"body count most); seen in two or more: {int((views >= 2).sum())}; click "
-                + (", ".join(wanted) if wanted else "more markers") + " in two or more cameras"
-                " (views: " + ", ".join(f"{names[i]}={views[i]}" for i in order[:6]
-                                        if available[i]) + ")")
-    else:
-        q0 = model.normalize(np.asarray(q_guess, dtype=float))
-
     lo = np.concatenate([[-np.inf] * 6, model.limits[7:, 0]])
     hi = np.concatenate([[np.inf] * 6, model.limits[7:, 1]])
-    p0 = np.concatenate([q0[:3], np.zeros(3), np.clip(q0[7:], lo[6:], hi[6:])])
     if estimate_scale:
         lo, hi = np.append(lo, 0.5), np.append(hi, 2.0)
-        p0 = np.append(p0, 1.0)
-
-    def unpack(p):
-        q = _params_to_q(model, p, q0)
-        s = p[..., -1] if estimate_scale else None
-        return q, s
-
-    def residual_3d(p):                                               # (k, n) -> (k, m)
-        q, s = unpack(p)
-        diff = model.marker_positions(q, scale=s)[..., views >= 2, :] - xyz_tri[views >= 2]
-        prior = (p[..., 6:6 + n_joint] - prior_mean) / prior_std * 1e-3  # keeps free joints tame
-        return np.concatenate([diff.reshape(*p.shape[:-1], -1), prior], axis=-1)
-
     w = (1.0 / sigma)[clicked]
+    step = np.full(lo.size, 1e-6)
 
-    def residual_2d(p):
-        q, s = unpack(p)
-        proj = _project_markers(model, rig, q, s)[..., clicked, :]
-        r = ((proj - uv[clicked]) * w[:, None]).reshape(*p.shape[:-1], -1)
-        prior = [(p[..., 6:6 + n_joint] - prior_mean) / prior_std]
+    def setup(q0):
+        """Start vector and residuals in the minimal parametrisation about ``q0``."""
+        p0 = np.concatenate([q0[:3], np.zeros(3), np.clip(q0[7:], lo[6:6 + n_joint],
+                                                          hi[6:6 + n_joint])])
         if estimate_scale:
-            prior.append(((p[..., -1] - 1.0) / scale_prior_std)[..., None])
-        return np.concatenate([r, *prior], axis=-1)
+            p0 = np.append(p0, 1.0)
 
-    step = np.full(p0.size, 1e-6)
+        def unpack(p):
+            q = _params_to_q(model, p, q0)
+            s = p[..., -1] if estimate_scale else None
+            return q, s
+
+        def residual_3d(p):                                           # (k, n) -> (k, m)
+            q, s = unpack(p)
+            diff = model.marker_positions(q, scale=s)[..., views >= 2, :] - xyz_tri[views >= 2]
+            prior = (p[..., 6:6 + n_joint] - prior_mean) / prior_std * 1e-3  # tames free joints
+            return np.concatenate([diff.reshape(*p.shape[:-1], -1), prior], axis=-1)
+
+        def residual_2d(p):
+            q, s = unpack(p)
+            proj = _project_markers(model, rig, q, s)[..., clicked, :]
+            r = ((proj - uv[clicked]) * w[:, None]).reshape(*p.shape[:-1], -1)
+            prior = [(p[..., 6:6 + n_joint] - prior_mean) / prior_std]
+            if estimate_scale:
+                prior.append(((p[..., -1] - 1.0) / scale_prior_std)[..., None])
+            return np.concatenate([r, *prior], axis=-1)
+
+        return p0, unpack, residual_3d, residual_2d
 
     def solve(fun, p_start):
         return least_squares(
             lambda p: fun(p[None])[0], p_start, bounds=(lo, hi), method="trf", x_scale="jac",
             jac=lambda p: _fd_jacobian(fun, p, step), max_nfev=200, xtol=1e-12, ftol=1e-12)
 
-    p = solve(residual_3d, p0).x if q_guess is None else p0
+    if q_guess is None:
+        # the body by weighted Kabsch: every triangulated marker counts, as firmly as the chain
+        # ties it to the body at the typical posture (body markers and shoulders most). Several
+        # postures are tried (the prior's mean and draws from it, or those given), and the one
+        # whose 3D fit is best is kept: a wing far from its typical posture can tip a single
+        # rigid start into a mirror solution (seen: a 130-degree roll on a 12-marker set)
+        q_ref = model.neutral()
+        q_ref[7:] = prior_mean
+        weights = rigidity_weights(model, q_ref, np.minimum(prior_std, 1.0))
+        if start_postures is None:
+            draws = np.random.default_rng(0).normal(size=(n_starts - 1, n_joint))
+            start_postures = [prior_mean, *(prior_mean + np.minimum(prior_std, 0.5) * draws)]
+        best = None
+        for joints in start_postures:
+            q_ref = model.neutral()
+            q_ref[7:] = np.clip(joints, lo[6:6 + n_joint], hi[6:6 + n_joint])
+            q0 = body_pose_from_points(model, xyz_tri, q_ref=q_ref, weights=weights)
+            if q0 is None:
+                order = np.argsort(-weights)
+                wanted = [names[i] for i in order if available[i] and views[i] < 2][:4]
+                raise InitializationError(
+                    "too few markers to initialise the body pose: at least three markers that "
+                    "are not in one line, seen in two or more cameras, are needed (markers near "
+                    f"the body count most); seen in two or more: {int((views >= 2).sum())}; "
+                    "click " + (", ".join(wanted) if wanted else "more markers")
+                    + " in two or more cameras (views: " + ", ".join(
+                        f"{names[i]}={views[i]}" for i in order[:6] if available[i]) + ")")
+            p0, unpack, residual_3d, residual_2d = setup(q0)
+            start = solve(residual_3d, p0)
+            if best is None or start.cost < best[0]:
+                best = (start.cost, start.x, unpack, residual_2d)
+        _, p, unpack, residual_2d = best
+    else:
+        p, unpack, _, residual_2d = setup(model.normalize(np.asarray(q_guess, dtype=float)))
     fit = solve(residual_2d, p)
     p = fit.x
     q_star, s_star = unpack(p)

@@ -163,7 +163,8 @@ class Tracker:
     """
 
     def __init__(self, sequence=None, model="bat52", config: TrackerConfig | None = None, *,
-                 rig=None, observations=None, fps=None, title=None, evidence=None, mode=None):
+                 rig=None, observations=None, fps=None, title=None, evidence=None, mode=None,
+                 animal=None, personalise=False):
         self.model = load_model(model) if isinstance(model, str) else model
         self.config = config or TrackerConfig()
         self.sequence = sequence
@@ -174,27 +175,34 @@ class Tracker:
             title = title or f"batbench track of {getattr(sequence, 'name', 'a sequence')}"
         if rig is None or fps is None:
             raise InputError("Tracker needs a sequence, or a rig and fps (and observations)")
+        if personalise not in (False, True, "auto"):
+            raise InputError(f"personalise must be False, True or 'auto', got {personalise!r}")
+        self.messages: list[str] = []
+        self.personalisation = None
         self.rig, self.fps = rig, float(fps)
         self.dt = 1.0 / self.fps
+        self._use_animal(animal)
         self.layout = StateLayout(self.model.n_q,
                                   order=2 if self.config.dynamics == "constant_acceleration" else 1,
                                   has_scale=self.config.estimate_scale)
         self.scheme = ScaledUnscentedTransform(self.config.sigma_alpha, self.config.sigma_beta,
                                                self.config.sigma_kappa)
-        self._h = _MeasurementModel(self.model, self.rig, self.layout,
-                                    limits=self.model.limits if self.config.enforce_limits
-                                    else None)
         if self.config.pose_prior is None:
             self.config = replace(self.config, pose_prior=PosePrior.for_model(self.model.name))
         if self.config.process_noise is None:
             self.config = replace(self.config,
                                   process_noise=ProcessNoise.for_model(self.model.name))
         self._set_dynamics()
+        self._obs = self._align_observations(observations, sequence)
+        if personalise and animal is None:
+            self._personalise(required=personalise is True)
+        self._h = _MeasurementModel(self.model, self.rig, self.layout,
+                                    limits=self.model.limits if self.config.enforce_limits
+                                    else None)
         limits = self.model.limits if self.config.enforce_limits else None
         self._constraint = PoseConstraint(
             self.layout, lower=None if limits is None else limits[:, 0],
             upper=None if limits is None else limits[:, 1])
-        self._obs = self._align_observations(observations, sequence)
         self._title = title or "batbench track"
         self.evidence = evidence if evidence is not None else _evidence_for_mode(mode)
         self._allocate()
@@ -204,11 +212,55 @@ class Tracker:
         self._records: dict[int, tuple[Gaussian, PredictionRecord]] = {}  # see _record
         self._index = None          # frame index of the latest posterior
         self._init_index = None
+        self._restarts: list[int] = []     # frame positions re-initialised after divergence
         self._stage = "new"
         self._pending = None        # measurements of the frame being processed
         self.smoothed: xr.Dataset | None = None
-        self.messages: list[str] = []
         self._blas_depth = 0
+
+    def _use_animal(self, animal):
+        """The animal filmed: a Personalisation, a personalised model or an animal TOML."""
+        if animal is None:
+            return
+        from batbench.tracker.personalise import Personalisation
+
+        if isinstance(animal, Personalisation):
+            self.personalisation, self.model = animal, animal.model
+        elif hasattr(animal, "marker_positions"):
+            self.model = animal
+        else:
+            from batbench.io.animal import read_animal
+
+            self.model = read_animal(animal, self.model)
+            self.messages.append(f"bone lengths and marker offsets from {animal}")
+
+    def _personalise(self, *, required):
+        """Estimate the animal's bones and markers from the observations (see personalise)."""
+        from batbench.tracker.personalise import PersonalisationError, personalise
+
+        _, uv, sigma, source = self._obs
+        try:
+            p = personalise(self.model, self.rig, uv, sigma, available=self._available,
+                            joint_prior_mean=self._joint_prior[0],
+                            joint_prior_std=self._joint_prior[1])
+        except PersonalisationError as exc:
+            if required:
+                raise
+            self.messages.append(f"not personalised: {exc}")
+            return
+        self.personalisation, self.model = p, p.model
+        self.messages.append(
+            f"personalised on {p.frames.size} frames: bone lengths of "
+            f"{', '.join(p.determined) or 'no bone'} determined by the recording (the others "
+            f"stay near the model's); residual {p.rms_whitened:.2f} sigma")
+        self.messages += list(p.messages)
+        if self.config.noise_from_data:
+            # imported observations take their camera's estimated noise (clicks keep theirs)
+            cam = np.where(np.isfinite(p.camera_sigma_px), p.camera_sigma_px, np.nan)
+            imported = source == Source.IMPORTED
+            sigma[imported] = np.broadcast_to(cam[None, :, None], sigma.shape)[imported]
+            self.messages.append("2D noise per camera from the recording: " + ", ".join(
+                f"{n} {s:.2f} px" for n, s in zip(self.rig.names, cam, strict=True)))
 
     # ------------------------------------------------------------------ set-up
     def _set_dynamics(self):
@@ -315,6 +367,7 @@ class Tracker:
             "nis": full(F), "n_measurements": full(F, 0, np.int32), "log_likelihood": full(F),
             "diverged": full(F, 0, np.int8), "n_rejected": full(F, 0, np.int32),
             "n_limited": full(F, 0, np.int32), "update_iterations": full(F, 0, np.int32),
+            "restarted": full(F, 0, np.int8),
         }
         self._arrays = data
         ds_vars = {k: (v[k][0] if k in v else (schema.FRAME,), a) for k, a in data.items()}
@@ -341,8 +394,29 @@ class Tracker:
             units="1")
         self._ds["n_limited"].attrs.update(long_name="pose entries clipped to the joint limits",
                                            units="1")
+        self._ds["restarted"].attrs.update(
+            long_name="filter re-initialised from the frame's observations after diverging",
+            units="1")
+        self._write_animal(self._ds)
         for k, a in data.items():   # the Dataset must view the arrays we fill
             assert np.shares_memory(self._ds[k].values, a), k
+
+    def _write_animal(self, ds):
+        """The animal's bone lengths and marker offsets (NaN std: the model's, not estimated)."""
+        p, m = self.personalisation, self.model
+        ds.coords[schema.SEGMENT] = np.asarray(m.segment_names, dtype=str)
+        n_seg, M = len(m.segment_names), m.n_marker
+        ds["segment_length"] = (schema.SEGMENT, np.array(m.default_lengths, dtype=float))
+        ds["segment_length_std"] = (schema.SEGMENT, np.full(n_seg, np.nan) if p is None
+                                    else p.lengths_std)
+        ds["marker_offset"] = ((schema.MARKER, schema.XYZ_AXIS), m.offsets * m.scale)
+        ds["marker_offset_std"] = ((schema.MARKER, schema.XYZ_AXIS),
+                                   np.full((M, 3), np.nan) if p is None else p.offsets_std)
+        if p is not None:
+            ds["camera_sigma"] = (schema.CAMERA, p.camera_sigma_px)
+        ds.attrs["personalised"] = int(p is not None)
+        ds.attrs["marker_segments"] = " ".join(m.marker_segments)
+        schema.annotate(ds)
 
     @property
     def ds(self) -> xr.Dataset:
@@ -393,6 +467,10 @@ class Tracker:
 
     def _initialize(self, frame, clicks, sigma, q_guess):
         uv, sig, index = self._resolve_clicks(frame, clicks, sigma)
+        # clicks that leave a joint undetermined are an error naming what to click; a start on
+        # imported points leaves such joints to the prior (later frames see them) and says so
+        clicked = clicks is not None or (self._click_obs is not None and (
+            frame is None or frame == self._click_obs[0]))
         for c in self._corrections:        # corrections made at the initial frame
             if c.frame == index:
                 uv[c.camera, c.marker], sig[c.camera, c.marker] = c.uv, c.sigma
@@ -400,11 +478,28 @@ class Tracker:
                                estimate_scale=self.config.estimate_scale,
                                joint_prior_mean=self._joint_prior[0],
                                joint_prior_std=self._joint_prior[1], q_guess=q_guess,
-                               allow_unobserved=self.config.allow_unobserved,
+                               allow_unobserved=self.config.allow_unobserved or not clicked,
                                available=self._available, inconsistent="drop")
         for d in fit.dropped:
             self.messages.append(f"frame {int(self._obs[0][index])}: dropped the view of {d}")
         self._last_fit, self._init_clicks = fit, (index, uv, sig)
+        posterior = self._state_from_fit(fit)
+        self._clear_after(index - 1)
+        self._index = self._init_index = index
+        self._restarts = []
+        self._posteriors[index] = posterior
+        a = self._arrays
+        a["observed_uv"][index] = uv
+        a["observed_sigma"][index] = np.where(np.isfinite(uv[..., 0]), sig, np.nan)
+        a["observed_source"][index] = np.where(np.isfinite(uv[..., 0]), Source.USER,
+                                               Source.NONE)
+        a["visible"][index] = marker_visibility(self.model, fit.q, self.rig, scale=fit.scale)
+        self._write_posterior(index, posterior, uv)
+        self._stage = "updated"
+        return fit
+
+    def _state_from_fit(self, fit) -> Gaussian:
+        """Filter state of a pose fit: its covariance (eq. 6), rates at their prior spread."""
         n_q, lay = self.model.n_q, self.layout
         cov = np.zeros((lay.n_state, lay.n_state))
         cov[:n_q, :n_q] = fit.cov[:n_q, :n_q]
@@ -422,19 +517,41 @@ class Tracker:
             mean[si] = fit.scale
             cov[:n_q, si] = cov[si, :n_q] = fit.cov[:n_q, n_q]
             cov[si, si] = fit.cov[n_q, n_q]
-        posterior = Gaussian.from_covariance(mean, cov)
-        self._clear_after(index - 1)
-        self._index = self._init_index = index
-        self._posteriors[index] = posterior
-        a = self._arrays
-        a["observed_uv"][index] = uv
-        a["observed_sigma"][index] = np.where(np.isfinite(uv[..., 0]), sig, np.nan)
-        a["observed_source"][index] = np.where(np.isfinite(uv[..., 0]), Source.USER,
-                                               Source.NONE)
-        a["visible"][index] = marker_visibility(self.model, fit.q, self.rig, scale=fit.scale)
-        self._write_posterior(index, posterior, uv)
-        self._stage = "updated"
-        return fit
+        return Gaussian.from_covariance(mean, cov)
+
+    def _restart(self, i) -> bool:
+        """Re-initialise at frame position ``i`` from its observations after a divergence.
+
+        The pose is re-fitted to the frame's own 2D points (from their triangulation, not from
+        the diverged estimate), and the filter restarts there with the fit's covariance; the
+        smoother treats the frames before and after as separate pieces. Returns False when the
+        frame cannot be fitted (too few markers), and the filter goes on as it was.
+        """
+        from batbench.tracker.initialize import InitializationError
+
+        _, obs_uv, obs_sigma, _ = self._obs
+        uv = obs_uv[i].copy()
+        sig = np.where(np.isfinite(obs_sigma[i]), obs_sigma[i], self.config.marker_sigma_px)
+        for c in self._corrections:
+            if c.frame == i:
+                uv[c.camera, c.marker], sig[c.camera, c.marker] = c.uv, c.sigma
+        try:
+            fit = fit_initial_pose(self.model, self.rig, uv, sig,
+                                   estimate_scale=self.config.estimate_scale,
+                                   joint_prior_mean=self._joint_prior[0],
+                                   joint_prior_std=self._joint_prior[1],
+                                   allow_unobserved=True, available=self._available,
+                                   inconsistent="drop")
+        except InitializationError:
+            return False
+        post = self._state_from_fit(fit)
+        self._posteriors[i] = post
+        self._restarts.append(i)
+        self._arrays["restarted"][i] = 1
+        self._write_posterior(i, post, uv)
+        self.messages.append(f"frame {int(self._obs[0][i])}: re-initialised from its "
+                             f"observations after {self.config.restart_after} diverged frames")
+        return True
 
     def _resolve_clicks(self, frame, clicks, sigma):
         C, M = len(self.rig), self.model.n_marker
@@ -619,14 +736,25 @@ class Tracker:
         a["n_measurements"][i] = n
         a["nis"][i] = result.nis if n else np.nan
         a["log_likelihood"][i] = result.log_likelihood if n else np.nan
+        rejected = int(a["n_rejected"][i])
         if n and result.nis > _chi2_quantile(self.config.divergence_probability, n):
             a["diverged"][i] = 1
             self.messages.append(f"frame {self.frame}: innovation failed the gate "
                                  f"(NIS {result.nis:.0f} for {n} measurements)")
+        elif rejected >= 4 and 2 * rejected > rejected + n // 2:
+            # most points far from the prediction: the filter has lost the animal, even though
+            # the few points it kept agree with it
+            a["diverged"][i] = 1
+            self.messages.append(f"frame {self.frame}: the outlier gate rejected {rejected} of "
+                                 f"{rejected + n // 2} points")
         else:
             a["diverged"][i] = 0
         self._write_posterior(i, post, uv)
         self._stage = "updated"
+        k = self.config.restart_after
+        if k and i - k >= self._init_index and a["diverged"][i - k + 1:i + 1].all() and \
+                not any(r > i - k for r in self._restarts):
+            self._restart(i)
         return result
 
     def step(self):
@@ -750,6 +878,7 @@ class Tracker:
                 del store[k]
         for k in [k for k in self._records if k >= i]:
             del self._records[k]
+        self._restarts = [r for r in self._restarts if r <= i]
         a = self._arrays
         for arr in a.values():
             if arr.dtype.kind == "f":
@@ -845,15 +974,21 @@ class Tracker:
             raise TrackerStateError("track at least two frames before smoothing")
         if self._stage != "updated":
             raise TrackerStateError("finish the frame (update()) before smoothing")
-        idx = list(range(self._init_index, self._index + 1))
-        posts = Gaussian.stack([self._posteriors[k] for k in idx])
-        records = PredictionRecord.stack([self._record(k) for k in idx[:-1]])
+        # a restart after a divergence breaks the chain: each piece is smoothed on its own
+        starts = [self._init_index, *sorted(r for r in self._restarts if r <= self._index)]
+        ends = [*starts[1:], self._index + 1]
         saved = {k: v.copy() for k, v in self._arrays.items()}
         with self._blas_limits():
-            smoothed = rts_smooth(posts, records, constraint=self._constraint)
             try:
-                for j, k in enumerate(idx):
-                    self._write_posterior(k, smoothed[j], self._arrays["observed_uv"][k])
+                for start, end in zip(starts, ends, strict=True):
+                    idx = list(range(start, end))
+                    if len(idx) < 2:
+                        continue
+                    posts = Gaussian.stack([self._posteriors[k] for k in idx])
+                    records = PredictionRecord.stack([self._record(k) for k in idx[:-1]])
+                    smoothed = rts_smooth(posts, records, constraint=self._constraint)
+                    for j, k in enumerate(idx):
+                        self._write_posterior(k, smoothed[j], self._arrays["observed_uv"][k])
                 out = self.ds.copy(deep=True)
             finally:
                 for k, v in saved.items():

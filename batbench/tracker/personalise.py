@@ -1,0 +1,394 @@
+"""Personalisation (anatomical calibration): the filmed animal's bones and skin markers.
+
+The model file describes a typical animal; the one filmed has its own proportions, and its
+skin markers sit millimetres off the joint centres they stand for. Both are estimated here from
+the recording itself by a sparse **bundle adjustment over the sequence**: the poses of up to
+``max_frames`` well-observed frames, spread over the flight, are fitted jointly with
+
+* one length per bone (left and right shared, as the model shares them), as log-ratios to the
+  model's, with a Gaussian prior of ``length_prior_rel_std`` about the model;
+* one offset per skin marker (metres, in its segment's frame), with a Gaussian prior of
+  ``offset_prior_std`` about zero that keeps offsets small: a few millimetres are what skin and
+  marker placement give, and a bone length and its end marker's along-bone offset trade off
+  against each other, so the prior is what splits them. A custom marker whose position on its
+  segment is unknown has a wide prior (``free_offset_std``) about its starting guess;
+
+minimising whitened 2D reprojection errors under a robust (soft-L1) loss, so gross digitising
+errors and swapped markers do not drag the estimate, plus the pose prior on every joint of
+every frame (it holds joints that no marker sees).
+
+Why a bundle adjustment and not an EM in the manner of ACM (Monsees et al. 2022): marker mode
+already has the 2D points, the problem is a plain sparse least-squares problem whose Jacobian
+has one dense block per frame plus the shared columns, and SciPy's trust-region solver with a
+sparsity pattern solves it in seconds; the Schur complement of the Gauss–Newton Hessian over
+the frames then gives the standard deviations of the shared parameters directly.
+
+The reprojection residuals at the solution also give each camera's 2D noise (a robust,
+degrees-of-freedom-corrected RMS), which the tracker uses instead of an assumed 0.5 px: it
+holds what the rigid model cannot follow (skin sliding) as well as the digitising noise, which
+is what the filter's innovations will see.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from batbench.errors import InputError
+from batbench.model.rotations import quat_multiply, rotvec_to_quat
+from batbench.tracker.initialize import (
+    InitializationError,
+    drop_inconsistent_clicks,
+    fit_initial_pose,
+)
+
+__all__ = ["Personalisation", "personalise", "PersonalisationError"]
+
+
+class PersonalisationError(InputError):
+    """A recording that cannot support personalisation (too few well-observed frames)."""
+
+
+@dataclass(frozen=True)
+class Personalisation:
+    """The filmed animal, as estimated by :func:`personalise`.
+
+    Attributes
+    ----------
+    model : ArticulatedModel
+        The model with the estimated bone lengths and marker offsets.
+    lengths, lengths_std : (n_segment,) ndarray
+        Bone lengths and their standard deviations, metres (segment order of the model).
+    offsets, offsets_std : (n_marker, 3) ndarray
+        Marker offsets and standard deviations, metres, segment frames; markers the recording
+        lacks keep the model's offset with NaN standard deviation.
+    camera_sigma_px : (n_camera,) ndarray
+        Each camera's 2D noise about the personalised model, pixels.
+    frames : (n_used,) ndarray
+        Indices (into the observations' frames) of the frames fitted.
+    poses : (n_used, n_q) ndarray
+        Their fitted poses.
+    rms_whitened : float
+        RMS whitened reprojection residual at the solution (per coordinate).
+    determined : tuple of str
+        Segments whose length the recording determines (std below half the prior's); the rest
+        stay close to the model's.
+    messages : tuple of str
+        What was dropped or left to the prior, for the user.
+    """
+
+    model: object
+    lengths: np.ndarray
+    lengths_std: np.ndarray
+    offsets: np.ndarray
+    offsets_std: np.ndarray
+    camera_sigma_px: np.ndarray
+    frames: np.ndarray
+    poses: np.ndarray
+    rms_whitened: float
+    determined: tuple[str, ...]
+    messages: tuple[str, ...] = ()
+
+
+def _select_frames(uv, max_frames, min_markers):
+    """Well-observed frames spread over the flight: ``(k,)`` indices, best-observed first out."""
+    count = (np.isfinite(uv).all(-1).sum(1) >= 2).sum(1)                    # (F,)
+    good = np.flatnonzero(count >= max(min_markers, int(np.ceil(0.6 * count.max()))))
+    if good.size > max_frames:
+        good = good[np.unique(np.linspace(0, good.size - 1, max_frames).round().astype(int))]
+    return good
+
+
+def personalise(model, rig, uv, sigma, *, joint_prior_mean, joint_prior_std, available=None,
+                max_frames=120, min_frames=10, min_markers=6, offset_prior_std=0.003,
+                free_offset_std=0.05, length_prior_rel_std=0.15, loss_scale=3.0,
+                max_epipolar_sigma=8.0, progress=False) -> Personalisation:
+    """Estimate the filmed animal's bone lengths and marker offsets from its recording.
+
+    Parameters
+    ----------
+    model : ArticulatedModel
+        The model (with any custom markers); its lengths and offsets are the prior's centre.
+    rig : CameraRig
+    uv : (n_frame, n_camera, n_marker, 2) array_like
+        Observations, OpenCV pixels, NaN = none; markers in ``model.marker_names`` order.
+    sigma : (n_frame, n_camera, n_marker) array_like
+        Their standard deviations, pixels (the starting guess of the noise).
+    joint_prior_mean, joint_prior_std : (n_q - 7,) array_like
+        The pose prior (rad), e.g. :class:`PosePrior`'s typical posture and spread.
+    available : (n_marker,) array_like of bool, optional
+        The markers the recording has (default: those observed anywhere).
+    max_frames, min_frames : int
+        At most / at least this many frames are fitted.
+    min_markers : int
+        A frame is used when at least this many markers are seen in two or more cameras.
+    offset_prior_std : float
+        Prior spread of a marker's offset, metres (per axis).
+    free_offset_std : float
+        Prior spread of a custom marker's position when the marker map gives none, metres.
+    length_prior_rel_std : float
+        Prior spread of each bone length, relative to the model's.
+    loss_scale : float
+        Whitened residual beyond which the soft-L1 loss stops growing quadratically.
+    progress : bool
+        Show a progress bar over the frames' starting fits.
+
+    Returns
+    -------
+    Personalisation
+
+    Raises
+    ------
+    PersonalisationError
+        Fewer than ``min_frames`` frames with ``min_markers`` markers seen twice.
+    """
+    uv = np.asarray(uv, dtype=float)
+    sigma = np.asarray(sigma, dtype=float)
+    F, C, M = uv.shape[:3]
+    if (C, M) != (len(rig), model.n_marker):
+        raise InputError(f"observations must be (frame, {len(rig)} cameras, {model.n_marker} "
+                         f"markers, 2); got {uv.shape}")
+    if available is None:
+        available = np.isfinite(uv).all(-1).any((0, 1))
+    available = np.asarray(available, bool)
+    prior_mean = np.broadcast_to(np.asarray(joint_prior_mean, float), (model.n_q - 7,))
+    prior_std = np.broadcast_to(np.asarray(joint_prior_std, float), (model.n_q - 7,))
+    # the pose prior only regularises here: at its own spread it pulled barely seen joints
+    # towards the typical posture and the bones stretched to make up for it (measured: bone
+    # errors of 4-7 sigma on digits, growing with the frames used); three times wider does not
+    ba_std = np.maximum(3 * prior_std, 0.5)
+    chosen = _select_frames(uv, max_frames, min_markers)
+    if chosen.size < min_frames:
+        raise PersonalisationError(
+            f"personalisation needs {min_frames} frames with {min_markers} or more markers seen "
+            f"in two or more cameras; this recording has {chosen.size}: the model's own bone "
+            "lengths and marker positions are used")
+
+    # ---- per frame: views that disagree dropped, then a start by the initial fit
+    messages, frames, starts, clean = [], [], [], []
+    for f in tqdm(chosen, disable=not progress, desc="personalising: starting poses",
+                  unit="frame"):
+        s = np.where(np.isfinite(sigma[f]), sigma[f], 1.0)
+        u, dropped = drop_inconsistent_clicks(rig, uv[f], s, model.marker_names,
+                                              max_epipolar_sigma=max_epipolar_sigma)
+        # the first frame tries six postures; the next ones two: the typical posture and the
+        # last frame's (the flight moves on smoothly)
+        postures = [prior_mean, starts[-1][0][7:]] if starts else None
+        try:
+            fit = fit_initial_pose(model, rig, u, s, joint_prior_mean=prior_mean,
+                                   joint_prior_std=prior_std, allow_unobserved=True,
+                                   available=available, start_postures=postures)
+        except InitializationError as exc:
+            messages.append(f"frame {f}: not used ({exc})")
+            continue
+        messages += [f"frame {f}: dropped the view of {d}" for d in dropped]
+        frames.append(f)
+        starts.append((fit.q, fit.scale))
+        clean.append(u)
+    if len(frames) < min_frames:
+        raise PersonalisationError(
+            f"personalisation needs {min_frames} frames whose pose can be fitted; "
+            f"{len(frames)} could: the model's own bone lengths and marker positions are used")
+    frames = np.array(frames)
+    U = np.stack(clean)                                                # (K, C, M, 2)
+    S = np.where(np.isfinite(sigma[frames]), sigma[frames], 1.0)
+    size = float(np.median([s for _, s in starts]))
+    q_ref = np.stack([q for q, _ in starts])
+    return _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, ba_std,
+                          available, offset_prior_std, free_offset_std, length_prior_rel_std,
+                          loss_scale, tuple(messages))
+
+
+class _Problem:
+    """The bundle adjustment's residuals, batched over frames and finite-difference probes.
+
+    Parameters per frame ``p (K, 6 + n_joint)``: body position, rotation vector about the
+    frame's starting orientation, joint angles. Shared ``g (n_glob,)``: log overall size, log
+    ratio of each bone to the model's, offsets of the markers the recording has (metres at the
+    model's scale).
+    """
+
+    def __init__(self, model, rig, U, S, q_ref, size, free):
+        self.model, self.rig, self.U, self.q_ref, self.size, self.free = (
+            model, rig, U, q_ref, size, free)
+        self.w = np.where(np.isfinite(U).all(-1), 1.0 / S, 0.0)             # (K, C, M)
+        self.U0 = np.nan_to_num(U)
+        self.n_seg = len(model.segments)
+        self.L0 = model.default_lengths
+        self.base_offsets = model.offsets
+
+    def unpack_global(self, g):
+        """``g (..., n_glob)`` -> scale (...), lengths (..., n_seg), offsets (..., M, 3)."""
+        n = self.n_seg
+        offsets = np.broadcast_to(self.base_offsets, (*g.shape[:-1], *self.base_offsets.shape))
+        offsets = offsets.copy()
+        offsets[..., self.free, :] += g[..., 1 + n:].reshape(*g.shape[:-1], -1, 3)
+        return np.exp(g[..., 0]) * self.size, self.L0 * np.exp(g[..., 1:1 + n]), offsets
+
+    def poses(self, P):
+        """``P (..., K, n_pose)`` -> ``q (..., K, n_q)``."""
+        q = np.empty((*P.shape[:-1], self.model.n_q))
+        q[..., :3] = P[..., :3]
+        q[..., 3:7] = quat_multiply(self.q_ref[:, 3:7], rotvec_to_quat(P[..., 3:6]))
+        q[..., 7:] = P[..., 6:]
+        return q
+
+    def whitened(self, P, g):
+        """Whitened reprojection residuals ``(..., K, C, M, 2)`` (0 where not observed)."""
+        scale, lengths, offsets = self.unpack_global(g)
+        q = self.poses(P)
+        xyz = self.model.marker_positions(q, lengths=lengths[..., None, :],
+                                          scale=scale[..., None], offsets=offsets[..., None, :,
+                                                                                  :])
+        return (self.rig.project(xyz) - self.U0) * self.w[..., None]
+
+    def jacobians(self, P, g, r0, step=1e-6):
+        """Forward-difference Jacobians: per frame ``(K, C*M*2, n_pose)``, shared
+        ``(K, C*M*2, n_glob)``; every probe of one kind in one batched evaluation."""
+        K, n_pose = P.shape
+        probes = np.repeat(P[None], n_pose, 0)
+        probes[np.arange(n_pose), :, np.arange(n_pose)] += step
+        rl = self.whitened(probes, np.broadcast_to(g, (n_pose, g.size)))     # (n_pose, K, ...)
+        Jl = ((rl - r0).reshape(n_pose, K, -1) / step).transpose(1, 2, 0)
+        n_glob = g.size
+        gp = np.repeat(g[None], n_glob, 0) + step * np.eye(n_glob)
+        rg = self.whitened(np.broadcast_to(P, (n_glob, *P.shape)), gp)
+        Jg = ((rg - r0).reshape(n_glob, K, -1) / step).transpose(1, 2, 0)
+        return Jl, Jg
+
+
+def _camera_noise(res_px, seen, keep_dof):
+    """Per-camera 2D noise ``(C,)`` px from residual lengths ``(K, C, M)``: robust (residuals
+    beyond four sigma left out), corrected for the parameters fitted (``keep_dof``)."""
+    sigma = np.full(res_px.shape[1], np.nan)
+    for c in range(res_px.shape[1]):
+        rc = res_px[:, c][seen[:, c]]
+        if rc.size < 10:
+            continue
+        s = np.median(rc) / np.sqrt(2 * np.log(2))      # |r| is Rayleigh(sigma) per axis
+        inl = rc[rc < 4 * s]
+        sigma[c] = np.sqrt(np.mean(inl**2) / (2 * keep_dof))
+    return sigma
+
+
+def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std, available,
+                   offset_prior_std, free_offset_std, length_prior_rel_std, loss_scale,
+                   messages, max_iterations=40) -> Personalisation:
+    K, C, M = U.shape[:3]
+    n_j, n_seg = model.n_q - 7, len(model.segments)
+    n_pose = 6 + n_j
+    free = np.flatnonzero(available)
+    prob = _Problem(model, rig, U, S, q_ref, size, free)
+    # Gaussian priors on the shared parameters (information, diagonal): size free in practice
+    offset_std = np.where(model.offset_given[free], offset_prior_std, free_offset_std)
+    g_prior_std = np.concatenate([[0.5], np.full(n_seg, length_prior_rel_std),
+                                  np.repeat(offset_std, 3)])
+    n_glob = g_prior_std.size
+    p_prior_std = np.concatenate([np.full(6, np.inf), prior_std])     # poses: joints only
+    p_prior_mean = np.concatenate([np.zeros(6), prior_mean])
+    lo = np.concatenate([[-np.inf] * 6, model.limits[7:, 0]])
+    hi = np.concatenate([[np.inf] * 6, model.limits[7:, 1]])
+    P = np.concatenate([q_ref[:, :3], np.zeros((K, 3)), q_ref[:, 7:]], 1)
+    P = np.clip(P, lo, hi)
+    g = np.zeros(n_glob)
+
+    def robust(r):
+        """Soft-L1 cost and IRLS weights per 2D point (a point is an outlier as a whole)."""
+        z = (r**2).sum(-1) / loss_scale**2                             # (K, C, M)
+        return loss_scale**2 * 2 * (np.sqrt(1 + z) - 1), 1 / np.sqrt(1 + z)
+
+    def total_cost(P, g, r):
+        rho, _ = robust(r)
+        return (rho.sum() + (((P - p_prior_mean) / p_prior_std) ** 2).sum()
+                + ((g / g_prior_std) ** 2).sum()) / 2
+
+    def solve(P, g):
+        r = prob.whitened(P, g)
+        cost = total_cost(P, g, r)
+        lam = 1e-3
+        for _ in range(max_iterations):
+            Jl, Jg = prob.jacobians(P, g, r)
+            _, wt = robust(r)
+            W = np.repeat(wt, 2, axis=-1).reshape(K, -1)                   # (K, C*M*2)
+            rf = r.reshape(K, -1)
+            A = np.einsum("kri,kr,krj->kij", Jl, W, Jl)
+            A[:, np.arange(n_pose), np.arange(n_pose)] += 1 / p_prior_std**2
+            B = np.einsum("kri,kr,krj->kij", Jl, W, Jg)
+            Cg = np.einsum("kri,kr,krj->ij", Jg, W, Jg) + np.diag(1 / g_prior_std**2)
+            bl = -np.einsum("kri,kr,kr->ki", Jl, W, rf) - (P - p_prior_mean) / p_prior_std**2
+            bg = -np.einsum("kri,kr,kr->i", Jg, W, rf) - g / g_prior_std**2
+            improved = False
+            for _ in range(8):
+                Ad = A.copy()                       # Levenberg-Marquardt: damp the diagonal
+                Ad[:, np.arange(n_pose), np.arange(n_pose)] *= 1 + lam
+                Cd = Cg + lam * np.diag(np.diag(Cg))
+                AiB = np.linalg.solve(Ad, B)                           # (K, n_pose, n_glob)
+                Aib = np.linalg.solve(Ad, bl[..., None])[..., 0]
+                schur = Cd - np.einsum("kij,kil->jl", B, AiB)
+                dg = np.linalg.solve(schur, bg - np.einsum("kij,ki->j", B, Aib))
+                dP = Aib - np.einsum("kij,j->ki", AiB, dg)
+                P_new, g_new = np.clip(P + dP, lo, hi), g + dg
+                r_new = prob.whitened(P_new, g_new)
+                c_new = total_cost(P_new, g_new, r_new)
+                if c_new < cost:
+                    improved = True
+                    break
+                lam *= 10
+            if not improved:
+                break
+            done = (cost - c_new) < 1e-7 * cost
+            P, g, r, cost, lam = P_new, g_new, r_new, c_new, max(lam / 10, 1e-7)
+            if done:
+                break
+        return P, g, r, cost
+
+    # two passes: the second whitens by each camera's noise as the first pass found it, so
+    # that the answer does not depend on the sigma the points file happened to carry
+    P, g, r, cost = solve(P, g)
+    seen = np.isfinite(U).all(-1)
+    n_obs = 2 * int(seen.sum())
+    camera_sigma = _camera_noise(np.linalg.norm(r, axis=-1) * S, seen,
+                                 1.0 - (K * n_pose + n_glob) / max(n_obs, K * n_pose + n_glob + 1))
+    if np.isfinite(camera_sigma).all():
+        S = np.broadcast_to(camera_sigma[None, :, None], S.shape)
+        prob = _Problem(model, rig, U, S, q_ref, size, free)
+        P, g, r, cost = solve(P, g)
+
+    # ---- standard deviations of the shared parameters: the Schur complement at the solution
+    Jl, Jg = prob.jacobians(P, g, r)
+    _, wt = robust(r)
+    W = np.repeat(wt, 2, axis=-1).reshape(K, -1)
+    A = np.einsum("kri,kr,krj->kij", Jl, W, Jl)
+    A[:, np.arange(n_pose), np.arange(n_pose)] += 1 / p_prior_std**2
+    B = np.einsum("kri,kr,krj->kij", Jl, W, Jg)
+    Cg = np.einsum("kri,kr,krj->ij", Jg, W, Jg) + np.diag(1 / g_prior_std**2)
+    schur = Cg - np.einsum("kij,kil->jl", B, np.linalg.solve(A, B))
+    dof = max(n_obs - K * n_pose - n_glob + K * n_j + n_glob, 1)   # priors add their rows
+    variance_factor = float(2 * cost / dof)
+    cov_g = np.linalg.inv(schur) * variance_factor
+    std_g = np.sqrt(np.clip(np.diag(cov_g), 0, None))
+    scale, lengths, offsets = prob.unpack_global(g)
+    q = prob.poses(P)
+    # a bone's length is scale * L0 * exp(g): its log has the variance of log s + g
+    idx = np.arange(1, 1 + n_seg)
+    var_log = cov_g[0, 0] + np.diag(cov_g)[idx] + 2 * cov_g[0, idx]
+    phys_lengths = scale * lengths
+    lengths_std = phys_lengths * np.sqrt(np.clip(var_log, 0, None))
+    offsets_std = np.full((M, 3), np.nan)
+    offsets_std[free] = std_g[1 + n_seg:].reshape(-1, 3) * scale * model.scale
+    determined = tuple(model.segment_names[i] for i in range(n_seg)
+                       if std_g[1 + i] < 0.5 * length_prior_rel_std)
+
+    # ---- each camera's noise about the fitted animal
+    res_px = np.linalg.norm(r, axis=-1) * S                           # (K, C, M) px
+    camera_sigma = _camera_noise(res_px, seen, 1.0 - (K * n_pose + n_glob) / max(
+        n_obs, K * n_pose + n_glob + 1))
+    rms = float(np.sqrt(np.mean(r[seen] ** 2)))
+    animal = replace(model, scale=model.scale * float(scale)).personalised(
+        lengths=phys_lengths, marker_offsets=offsets)
+    return Personalisation(model=animal, lengths=phys_lengths, lengths_std=lengths_std,
+                           offsets=offsets * animal.scale, offsets_std=offsets_std,
+                           camera_sigma_px=camera_sigma, frames=frames, poses=q,
+                           rms_whitened=rms, determined=determined, messages=messages)

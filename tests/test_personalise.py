@@ -1,0 +1,92 @@
+"""Personalisation: the filmed animal's bones and marker offsets from its recording (issue 11).
+
+Synthetic truth: the bundled sample's true poses drawn with ANOTHER animal (bones and skin
+markers off the model's), observed with 0.5 px noise; the estimate must find that animal
+within its own stated uncertainty, and the overlay file must carry it to another flight.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import batbench
+from batbench.errors import ModelError
+from batbench.io import read_animal, write_animal
+from batbench.model import load
+from batbench.tracker import PosePrior, Tracker
+from batbench.tracker.personalise import PersonalisationError, personalise
+
+SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "sample_flight"
+MODEL = load("bat52")
+
+
+def _prior():
+    mean, std, _ = PosePrior.for_model("bat52").arrays(MODEL.joint_names)
+    return np.where(np.isfinite(mean), mean, 0.0), np.where(np.isfinite(std), std, 1.0)
+
+
+@pytest.fixture(scope="module")
+def mismatched():
+    seq = batbench.io.open_sequence(SAMPLE)
+    rng = np.random.default_rng(21)
+    lengths = MODEL.default_lengths * (1 + 0.06 * rng.normal(size=len(MODEL.segments)))
+    offsets = rng.normal(0, 0.002, (MODEL.n_marker, 3))
+    animal = MODEL.personalised(lengths=lengths, marker_offsets=offsets)
+    q = seq.truth.q.values[::4]                                    # 60 frames
+    uv = seq.rig.project(animal.marker_positions(q)) + rng.normal(0, 0.5, (len(q), 4, 32, 2))
+    seen = seq.truth.visible.values[::4].astype(bool)
+    uv[~seen] = np.nan
+    sigma = np.where(seen, 1.0, np.nan)
+    mean, std = _prior()
+    p = personalise(MODEL, seq.rig, uv, sigma, joint_prior_mean=mean, joint_prior_std=std,
+                    max_frames=30)
+    return seq, animal, q, uv, p
+
+
+def test_estimates_the_true_animal_within_its_uncertainty(mismatched):
+    seq, animal, q, uv, p = mismatched
+    z_len = (p.lengths - animal.default_lengths) / p.lengths_std
+    assert np.mean(np.abs(z_len) < 3) >= 0.85, z_len
+    z_off = (p.offsets - animal.offsets) / p.offsets_std
+    assert np.mean(np.abs(z_off) < 3) >= 0.9
+    # the noise each camera sees about the fitted animal is the 0.5 px that was added
+    np.testing.assert_allclose(p.camera_sigma_px, 0.5, rtol=0.15)
+    # the personalised model explains the markers better than the model file
+    truth = animal.marker_positions(q)
+    before = np.median(np.linalg.norm(MODEL.marker_positions(p.poses) - truth[
+        np.searchsorted(np.arange(len(q)), p.frames)], axis=-1))
+    after = np.median(np.linalg.norm(p.model.marker_positions(p.poses) - truth[p.frames],
+                                     axis=-1))
+    assert after < 0.5 * before
+    assert set(p.determined) >= {"humerus", "radius"}
+
+
+def test_animal_file_round_trip_and_reuse(mismatched, tmp_path):
+    seq, animal, q, uv, p = mismatched
+    path = write_animal(tmp_path / "bat.animal.toml", p.model, lengths_std=p.lengths_std,
+                        offsets_std=p.offsets_std, note="test")
+    again = read_animal(path, MODEL)
+    np.testing.assert_allclose(again.marker_positions(q[:3]), p.model.marker_positions(q[:3]),
+                               atol=1e-12)
+    tracker = Tracker(seq, animal=path)
+    np.testing.assert_allclose(tracker.ds["segment_length"].values, p.lengths, rtol=1e-12)
+    assert tracker.ds.attrs["personalised"] == 0          # reused, not estimated here
+    tracker = Tracker(seq, animal=p)
+    np.testing.assert_allclose(tracker.ds["segment_length_std"].values, p.lengths_std)
+    assert tracker.ds["marker_offset"].attrs["units"] == "m"
+    with pytest.raises(ModelError, match="overlays model 'bat52'.*uses model 'bird_wing'"):
+        read_animal(path, load("bird_wing"))
+    (tmp_path / "x.toml").write_text('[model]\nname = "bat52"\n')
+    with pytest.raises(ModelError, match="not a batbench animal file"):
+        read_animal(tmp_path / "x.toml", MODEL)
+
+
+def test_too_few_frames_is_a_named_error(mismatched):
+    seq, animal, q, uv, p = mismatched
+    mean, std = _prior()
+    with pytest.raises(PersonalisationError, match="needs 10 frames.*has 5"):
+        personalise(MODEL, seq.rig, uv[:5], np.ones(uv[:5].shape[:3]), joint_prior_mean=mean,
+                    joint_prior_std=std)
