@@ -68,6 +68,31 @@ def _simulate_arguments(p: argparse.ArgumentParser) -> None:
                         "FFV1 .mkv videos (smaller)")
     p.add_argument("--no-vary", action="store_true",
                    help="use the flight parameters as given (no seed-driven variation)")
+    animal = p.add_argument_group(
+        "a true animal and data unlike the model's (all off by default; recorded in truth.nc)")
+    animal.add_argument("--bone-length-sd", type=float, default=0.0, metavar="R",
+                        help="relative sd of the true bone lengths around the model's, left "
+                             "and right equal (e.g. 0.08)")
+    animal.add_argument("--marker-offset-sd", type=float, default=0.0, metavar="M",
+                        help="sd per axis of each skin marker's offset from its skeleton "
+                             "point, metres, fixed for the flight (e.g. 0.003)")
+    animal.add_argument("--marker-drift-sd", type=float, default=0.0, metavar="M",
+                        help="sd per axis of slow skin sliding within the flight, metres "
+                             "(e.g. 0.001)")
+    animal.add_argument("--marker-drift-time", type=float, default=0.05, metavar="S",
+                        help="correlation time of the skin sliding, s (default 0.05)")
+    animal.add_argument("--calibration-error", type=float, default=0.0, metavar="P",
+                        help="calibration.toml differs from the rendering rig by P px of "
+                             "reprojection RMS over the flight's markers (e.g. 1)")
+    animal.add_argument("--outlier-rate", type=float, default=0.0, metavar="F",
+                        help="fraction of the 2D observations that are gross errors (e.g. "
+                             "0.01)")
+    animal.add_argument("--outlier-swap-fraction", type=float, default=0.3, metavar="S",
+                        help="of the outliers, the fraction put on a neighbouring marker "
+                             "(default 0.3; the rest are displaced 3-30 px)")
+    animal.add_argument("--markers", default="", metavar="NAMES",
+                        help="comma-separated model markers to observe and paint "
+                             "(default all)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -80,10 +105,19 @@ def _simulate(args: argparse.Namespace) -> int:
 
     flight = replace(FlightConfig(), fps=args.fps, frequency=args.frequency, speed=args.speed,
                      manoeuvres=tuple(dict.fromkeys(args.manoeuvre)))
+    markers = tuple(m.strip() for m in args.markers.split(",") if m.strip())
     config = SimulationConfig(n_frames=args.frames, n_camera=args.cameras,
                               size=tuple(args.size), seed=args.seed,
                               distortion=args.distortion, flight=flight, video=args.video,
-                              vary=not args.no_vary, animal_scale=args.animal_scale)
+                              vary=not args.no_vary, animal_scale=args.animal_scale,
+                              bone_length_sd=args.bone_length_sd,
+                              marker_offset_sd=args.marker_offset_sd,
+                              marker_drift_sd=args.marker_drift_sd,
+                              marker_drift_time=args.marker_drift_time,
+                              calibration_error=args.calibration_error,
+                              outlier_rate=args.outlier_rate,
+                              outlier_swap_fraction=args.outlier_swap_fraction,
+                              markers=markers)
     start = time.perf_counter()
     out = simulate(args.out, config, overwrite=args.overwrite, progress=not args.quiet)
     elapsed = time.perf_counter() - start

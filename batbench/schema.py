@@ -201,3 +201,30 @@ def truth_dataset(q, joint_angle_deg, marker_xyz, uv, visible, *, frames, fps, c
                            fps=fps, **attrs),
     )
     return annotate(ds)
+
+
+# ---------------------------------------------------------------- the simulated animal's truth
+# (truth.nc of ``batbench simulate``: the true animal differs from the model the tracker uses)
+SEGMENT = "segment"
+
+
+class Outlier(IntEnum):
+    """Gross errors of simulated 2D observations (truth variable ``outlier``, int8)."""
+
+    NONE = 0
+    DISPLACED = 1     # moved by a few to tens of pixels
+    SWAPPED = 2       # placed on a neighbouring marker's position
+
+
+OUTLIER_MEANINGS = " ".join(s.name.lower() for s in Outlier)
+
+VARIABLES.update({
+    "segment_length": ((SEGMENT,), "m", "bone length of the animal (both sides)"),
+    "marker_offset": ((MARKER, XYZ_AXIS), "m", "offset of the skin marker from its skeleton "
+                                               "point, in the frame of its segment"),
+    "marker_drift": ((FRAME, MARKER, XYZ_AXIS), "m", "slow skin sliding: change of the marker "
+                                                     "offset over the flight, segment frame"),
+    "outlier": ((FRAME, CAMERA, MARKER), "1", "gross error of the 2D observation"),
+})
+
+__all__ += ["SEGMENT", "Outlier", "OUTLIER_MEANINGS"]

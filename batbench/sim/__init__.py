@@ -23,10 +23,16 @@ from batbench.sim.render import render_frames as render_frames
 from batbench.sim.render import render_view as render_view
 from batbench.sim.render import surface_depth_at as surface_depth_at
 from batbench.sim.rig import CAMERA_DIRECTIONS as CAMERA_DIRECTIONS
+from batbench.sim.rig import CalibrationPerturbation as CalibrationPerturbation
 from batbench.sim.rig import corridor_rig as corridor_rig
 from batbench.sim.rig import fit_focal as fit_focal
+from batbench.sim.rig import perturb_rig as perturb_rig
 from batbench.sim.sequence import SimulationConfig as SimulationConfig
+from batbench.sim.sequence import SimulationConfigError as SimulationConfigError
 from batbench.sim.sequence import SimulationPlan as SimulationPlan
+from batbench.sim.sequence import TrueAnimal as TrueAnimal
+from batbench.sim.sequence import add_outliers as add_outliers
+from batbench.sim.sequence import draw_animal as draw_animal
 from batbench.sim.sequence import prepare as prepare
 from batbench.sim.sequence import simulate as simulate
 from batbench.sim.sequence import simulate_observations as simulate_observations

@@ -371,7 +371,7 @@ def _noisy_uint8(signal, rng, config: RenderConfig, region):
 
 
 def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camera, *,
-                config: RenderConfig | None = None, rng=None) -> View:
+                config: RenderConfig | None = None, rng=None, drawn=None) -> View:
     """Render one camera's view of one posed mesh.
 
     Parameters
@@ -389,6 +389,9 @@ def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camer
     config : RenderConfig, keyword-only
     rng : numpy.random.Generator or int, keyword-only
         Noise source (required when ``config.noise``; ``None`` draws a fresh seed).
+    drawn : (M,) bool array_like, keyword-only
+        Markers that carry a dot on the animal (default all): a lab that digitises fewer
+        landmarks paints fewer. Visibility is decided for every marker either way.
 
     Returns
     -------
@@ -422,7 +425,8 @@ def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camer
     signal = np.zeros((h, w), dtype=np.float32)
     signal[covered] = shade[tri_buf[covered]]
     if config.markers:
-        _add_markers(signal, uv[visible], config.marker_amplitude, config.marker_sigma)
+        dots = visible if drawn is None else visible & np.asarray(drawn, dtype=bool)
+        _add_markers(signal, uv[dots], config.marker_amplitude, config.marker_sigma)
     rows = np.flatnonzero(signal.any(axis=1))
     cols = np.flatnonzero(signal.any(axis=0))
     region = ((rows[0], rows[-1] + 1, cols[0], cols[-1] + 1) if rows.size else (0, 0, 0, 0))
@@ -431,11 +435,13 @@ def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camer
 
 
 def render_frame(model, q, rig, *, config: RenderConfig | None = None, rng=None,
-                 lengths=None, scale=None) -> RenderedFrame:
+                 lengths=None, scale=None, marker_shift=None, drawn=None) -> RenderedFrame:
     """Render one pose ``q (n_q,)`` of ``model`` in every camera of ``rig``.
 
     ``lengths`` (bone lengths, m) and ``scale`` (overall size factor) describe an animal other
-    than the model's default one.
+    than the model's default one (so does a :meth:`~ArticulatedModel.personalised` model).
+    ``marker_shift (M, 3)`` (m, world frame) moves the markers off the model's positions (skin
+    sliding over the bone); ``drawn (M,)`` bool selects the markers that carry a dot.
 
     Returns
     -------
@@ -453,25 +459,29 @@ def render_frame(model, q, rig, *, config: RenderConfig | None = None, rng=None,
     rng = np.random.default_rng(rng)
     mesh = model.mesh(q, lengths=lengths, scale=scale)
     markers = model.marker_positions(q, lengths=lengths, scale=scale)
+    if marker_shift is not None:
+        markers = markers + np.asarray(marker_shift, dtype=float)
     views = [render_view(mesh.vertices, mesh.triangles, mesh.part, markers, mesh.marker_vertex,
-                         cam, config=config, rng=rng) for cam in rig]
+                         cam, config=config, rng=rng, drawn=drawn) for cam in rig]
     return RenderedFrame(images=np.stack([v.image for v in views]),
                          visible=np.stack([v.visible for v in views]),
                          uv=np.stack([v.uv for v in views]))
 
 
 def render_frames(model, q, rig, *, config: RenderConfig | None = None, rng=None, lengths=None,
-                  scale=None):
+                  scale=None, marker_shift=None, drawn=None):
     """Render poses ``q (F, n_q)`` one frame at a time (a generator of :class:`RenderedFrame`).
 
     Frames are produced lazily so a long sequence never sits in memory; the noise of frame
     ``f`` comes from its own generator spawned from ``rng``, so any frame can be re-rendered
     alone (``render_frame(model, q[f], rig, rng=frame_generators(rng, F)[f])``).
+    ``marker_shift (F, M, 3)`` m and ``drawn (M,)``: see :func:`render_frame`.
     """
     q = np.asarray(q, dtype=float)
     for f, gen in enumerate(frame_generators(rng, len(q))):
         yield render_frame(model, q[f], rig, config=config, rng=gen, lengths=lengths,
-                           scale=scale)
+                           scale=scale, drawn=drawn,
+                           marker_shift=None if marker_shift is None else marker_shift[f])
 
 
 def frame_generators(rng, n_frames: int) -> list[np.random.Generator]:

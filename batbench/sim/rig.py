@@ -11,12 +11,15 @@ path is in view; focal lengths come out at a plausible 1000–3000 px for a 1024
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from batbench.cameras import Camera, CameraRig
 from batbench.errors import InputError
 
-__all__ = ["CAMERA_DIRECTIONS", "corridor_rig", "fit_focal"]
+__all__ = ["CAMERA_DIRECTIONS", "CalibrationPerturbation", "corridor_rig", "fit_focal",
+           "perturb_rig"]
 
 # (azimuth, elevation) in degrees of the direction from the flight volume's centre to each
 # camera; azimuth 0 = ahead of the bat (+x, the corridor direction), 90 = its left (+y).
@@ -135,3 +138,122 @@ def corridor_rig(points, *, n_camera: int = 4, size=(1024, 1024), distance: floa
                              up=up, dist=dist)
         cameras.append(fit_focal(cam, points, margin=margin))
     return CameraRig(cameras)
+
+
+@dataclass(frozen=True)
+class CalibrationPerturbation:
+    """A calibration that differs from the rig that rendered, and by how much.
+
+    Attributes
+    ----------
+    rig : CameraRig
+        The perturbed cameras (same names, sizes and distortion, in the same order).
+    rms_px : float
+        Realised reprojection RMS, px: ``sqrt(mean |true(X) - perturbed(X)|^2)`` over every
+        point and camera given to :func:`perturb_rig`.
+    rms_px_per_camera : (C,) ndarray
+        The same RMS per camera, px.
+    """
+
+    rig: CameraRig
+    rms_px: float
+    rms_px_per_camera: np.ndarray
+
+
+def _rotation(omega) -> np.ndarray:
+    """Rodrigues: rotation matrix ``(3, 3)`` of the rotation vector ``omega (3,)``, rad."""
+    theta = float(np.linalg.norm(omega))
+    if theta < 1e-300:
+        return np.eye(3)
+    k = np.asarray(omega, dtype=float) / theta
+    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(theta) * skew + (1 - np.cos(theta)) * skew @ skew
+
+
+def perturb_rig(rig: CameraRig, points, rms_px: float, *, rng=None) -> CalibrationPerturbation:
+    """The rig as an imperfect calibration would have it: ``rms_px`` of reprojection RMS.
+
+    Every camera's rotation (about its own centre), translation, focal length and principal
+    point are moved in a random direction drawn from ``rng``; each of the nine components is
+    drawn in units that move the points by about one pixel (rotation about the image axes
+    ``1/f`` rad, about the optical axis ``1/r``; lateral translation ``Z/f``, along the axis
+    ``Z/r``; focal length ``f/r``; principal point 1 px; ``f`` the focal length, ``Z`` the
+    median depth and ``r`` the RMS image radius of the points). One factor common to every
+    camera then scales the direction so that the realised RMS over ``points`` is exactly
+    ``rms_px`` (a 1-D root find: the RMS grows monotonically with the factor). Real wand
+    calibrations err in such mixtures, and since each camera errs independently the 2D views
+    of one 3D point are no longer consistent (epipolar error of the order of ``rms_px``).
+
+    Parameters
+    ----------
+    rig : CameraRig
+        The true rig.
+    points : (..., 3) array_like
+        World points, metres (e.g. every marker of every frame of the flight); non-finite
+        ones are ignored.
+    rms_px : float
+        Target reprojection RMS, px (0 returns the rig unchanged).
+    rng : numpy.random.Generator or int, keyword-only
+
+    Returns
+    -------
+    CalibrationPerturbation
+
+    Raises
+    ------
+    InputError
+        For a negative or non-finite ``rms_px``, or no finite point in front of the cameras.
+    """
+    from scipy.optimize import brentq
+
+    rms_px = float(rms_px)
+    if not np.isfinite(rms_px) or rms_px < 0:
+        raise InputError(f"calibration error must be a finite RMS >= 0 px; got {rms_px}")
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if not len(points) or not np.all(rig.in_front(points)):
+        raise InputError("perturb_rig needs finite points in front of every camera")
+    if rms_px == 0:
+        return CalibrationPerturbation(rig=rig, rms_px=0.0, rms_px_per_camera=np.zeros(len(rig)))
+    gen = np.random.default_rng(rng)
+    true_uv = [cam.project(points) for cam in rig]
+    units = []
+    for cam, uv in zip(rig, true_uv, strict=True):
+        f = float(cam.K[0, 0])
+        radius = float(np.sqrt(np.mean(np.sum((uv - cam.K[:2, 2]) ** 2, axis=-1))))
+        radius = max(radius, 1.0)
+        depth = float(np.median(cam.depth(points)))
+        units.append(np.array([1 / f, 1 / f, 1 / radius, depth / f, depth / f, depth / radius,
+                               1 / radius, 1.0, 1.0]))
+    direction = [gen.standard_normal(9) * u for u in units]
+
+    def moved(factor):
+        cameras = []
+        for cam, d in zip(rig, direction, strict=True):
+            step = factor * d
+            dR = _rotation(step[:3])
+            K = cam.K.copy()
+            K[0, 0] *= 1 + step[6]
+            K[1, 1] *= 1 + step[6]
+            K[:2, 2] += step[7:9]
+            # rotate about the camera centre: x_cam' = dR x_cam + dt
+            cameras.append(Camera(cam.name, cam.size, K, cam.dist, dR @ cam.R,
+                                  dR @ cam.t + step[3:6]))
+        return CameraRig(cameras)
+
+    def per_camera(factor):
+        other = moved(factor)
+        return np.array([np.sqrt(np.mean(np.sum((c.project(points) - uv) ** 2, axis=-1)))
+                         for c, uv in zip(other, true_uv, strict=True)])
+
+    def total(factor):
+        return float(np.sqrt(np.mean(per_camera(factor) ** 2)))
+
+    # near zero the RMS is linear in the factor: start there, widen until bracketed
+    hi = rms_px / max(total(1e-3) / 1e-3, 1e-12)
+    while total(hi) < rms_px:
+        hi *= 2
+    factor = brentq(lambda s: total(s) - rms_px, 0.0, hi, xtol=1e-14, rtol=1e-12)
+    per = per_camera(factor)
+    return CalibrationPerturbation(rig=moved(factor), rms_px=float(np.sqrt(np.mean(per ** 2))),
+                                   rms_px_per_camera=per)
