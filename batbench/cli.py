@@ -93,6 +93,10 @@ def _simulate_arguments(p: argparse.ArgumentParser) -> None:
     animal.add_argument("--markers", default="", metavar="NAMES",
                         help="comma-separated model markers to observe and paint "
                              "(default all)")
+    p.add_argument("--realistic-images", action="store_true",
+                   help="images like a high-speed camera's: lit textured background, 12-bit "
+                        "shot and read noise, motion blur over a 180-degree shutter, markers "
+                        "of varying size and contrast")
     p.add_argument("--overwrite", action="store_true", help="replace an existing folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -101,15 +105,17 @@ def _simulate(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
 
-    from batbench.sim import FlightConfig, SimulationConfig, simulate
+    from batbench.sim import FlightConfig, RenderConfig, SimulationConfig, simulate
 
     flight = replace(FlightConfig(), fps=args.fps, frequency=args.frequency, speed=args.speed,
                      manoeuvres=tuple(dict.fromkeys(args.manoeuvre)))
     markers = tuple(m.strip() for m in args.markers.split(",") if m.strip())
+    render = RenderConfig.realistic() if args.realistic_images else RenderConfig()
     config = SimulationConfig(n_frames=args.frames, n_camera=args.cameras,
                               size=tuple(args.size), seed=args.seed,
                               distortion=args.distortion, flight=flight, video=args.video,
                               vary=not args.no_vary, animal_scale=args.animal_scale,
+                              render=render,
                               bone_length_sd=args.bone_length_sd,
                               marker_offset_sd=args.marker_offset_sd,
                               marker_drift_sd=args.marker_drift_sd,

@@ -13,10 +13,14 @@ from batbench.sim.kinematics import JointWave as JointWave
 from batbench.sim.kinematics import vary_config as vary_config
 from batbench.sim.kinematics import wingbeat as wingbeat
 from batbench.sim.kinematics import wingbeat_phase as wingbeat_phase
+from batbench.sim.render import Appearance as Appearance
 from batbench.sim.render import RenderConfig as RenderConfig
 from batbench.sim.render import RenderedFrame as RenderedFrame
 from batbench.sim.render import View as View
+from batbench.sim.render import exposure_poses as exposure_poses
 from batbench.sim.render import frame_generators as frame_generators
+from batbench.sim.render import interpolate_poses as interpolate_poses
+from batbench.sim.render import make_appearance as make_appearance
 from batbench.sim.render import rasterize as rasterize
 from batbench.sim.render import render_frame as render_frame
 from batbench.sim.render import render_frames as render_frames

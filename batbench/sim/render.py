@@ -17,6 +17,23 @@ straight between them). The 8-bit image is built from these buffers:
   0.15 DN most of the dark background reads exactly 0 (about 0.04% of its pixels read 1), which
   keeps lossless video small; the bat itself carries a few DN of noise.
 
+Realistic images (:meth:`RenderConfig.realistic`, ``batbench simulate --realistic-images``)
+look like a high-speed camera's instead:
+
+* background: a lit, textured backdrop (:func:`make_appearance`: smooth texture at three
+  scales, vignetting and a light gradient, sparse bright specks that a corner detector may
+  take for markers), fixed per camera for the flight;
+* markers: dots of varying size and contrast (per camera and marker, fixed for the flight);
+* motion blur: the noise-free image is averaged over ``exposure_samples`` poses spread over
+  the exposure (``exposure`` of the frame interval, centred on the frame time, so the blurred
+  dot is centred on the true position; poses between frames by cubic interpolation,
+  :func:`interpolate_poses`);
+* sensor noise at ``bit_depth`` bits: shot + read noise, quantised by a ``bit_depth``-bit ADC
+  and stored 8-bit (the top 8 bits, as an 8-bit export from the camera), so every reader of
+  8-bit frames works unchanged.
+
+Visibility, ``uv`` and the truth are those of the frame time in both modes.
+
 Visibility is the renderer's depth test, and the truth the rest of batbench is measured
 against: a marker is visible in a camera when it is in front of it, its projection falls in the
 image, and the depth buffer *sampled at the marker's sub-pixel image position*
@@ -37,7 +54,11 @@ import numpy as np
 from batbench.errors import InputError
 
 __all__ = [
+    "Appearance",
     "RenderConfig",
+    "exposure_poses",
+    "interpolate_poses",
+    "make_appearance",
     "View",
     "RenderedFrame",
     "rasterize",
@@ -75,6 +96,23 @@ class RenderConfig:
         Draw the markers.
     depth_tolerance : float
         Metres: a surface must be nearer than the marker by more than this to hide it.
+    background_level : float
+        Mean brightness of the lit background, DN (0: today's black backdrop).
+    background_texture : float
+        Relative standard deviation of its texture (0: flat).
+    background_specks : float
+        Bright specks (dust, screws, reflections) per megapixel of background.
+    marker_size_range, marker_contrast_range : (float, float)
+        Each marker's dot sigma and amplitude in each camera are ``marker_sigma`` and
+        ``marker_amplitude`` times a factor drawn uniformly from these ranges (fixed for the
+        flight); ``(1, 1)`` for identical dots.
+    exposure : float
+        Exposure time as a fraction of the frame interval (0.5 is a 180-degree shutter; 0 for
+        an instantaneous exposure, no motion blur).
+    exposure_samples : int
+        Poses averaged over the exposure (1: none).
+    bit_depth : int
+        Bits of the camera's ADC (8 to 16); the stored image keeps its top 8 bits.
     """
 
     body_albedo: float = 115.0
@@ -89,6 +127,166 @@ class RenderConfig:
     noise: bool = True
     markers: bool = True
     depth_tolerance: float = 1e-3
+    background_level: float = 0.0
+    background_texture: float = 0.0
+    background_specks: float = 0.0
+    marker_size_range: tuple[float, float] = (1.0, 1.0)
+    marker_contrast_range: tuple[float, float] = (1.0, 1.0)
+    exposure: float = 0.0
+    exposure_samples: int = 1
+    bit_depth: int = 8
+
+    def __post_init__(self):
+        for name in ("background_level", "background_texture", "background_specks",
+                     "exposure", "read_noise", "marker_sigma", "marker_amplitude"):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value < 0:
+                raise InputError(f"RenderConfig.{name} must be finite and >= 0; got {value}")
+        if self.exposure > 1:
+            raise InputError(f"RenderConfig.exposure is a fraction of the frame interval, at "
+                             f"most 1; got {self.exposure}")
+        if int(self.exposure_samples) < 1:
+            raise InputError(f"RenderConfig.exposure_samples must be >= 1; got "
+                             f"{self.exposure_samples}")
+        if not 8 <= int(self.bit_depth) <= 16:
+            raise InputError(f"RenderConfig.bit_depth must be 8 to 16; got {self.bit_depth}")
+        for name in ("marker_size_range", "marker_contrast_range"):
+            low, high = (float(x) for x in getattr(self, name))
+            if not (np.isfinite(low) and np.isfinite(high) and 0 < low <= high):
+                raise InputError(f"RenderConfig.{name} must be (low, high) with "
+                                 f"0 < low <= high; got {getattr(self, name)}")
+            object.__setattr__(self, name, (low, high))
+
+    @classmethod
+    def realistic(cls, **changes) -> RenderConfig:
+        """Images like a high-speed camera's (see the module docstring); ``changes`` override.
+
+        The figures: a 12-bit sensor at 15 photo-electrons per 8-bit DN (analogue gain for a
+        short exposure) with 1.3 DN of read noise, so the bat's membrane carries 2-3 DN of
+        noise; a backdrop at 50 DN with a 30% texture and 30 specks per megapixel; dots 0.7-1.7
+        times 1.2 px and 30-100% of 135 DN; a 180-degree shutter (at 1000 frames/s and 10 Hz a
+        wingtip moves about 5 mm, several pixels, during the exposure) sampled 7 times.
+        """
+        base = dict(read_noise=1.3, gain=15.0, background_level=50.0, background_texture=0.3,
+                    background_specks=30.0, marker_size_range=(0.7, 1.7),
+                    marker_contrast_range=(0.3, 1.0), exposure=0.5, exposure_samples=7,
+                    bit_depth=12)
+        return cls(**{**base, **changes})
+
+    @property
+    def plain(self) -> bool:
+        """True for today's images: black backdrop, identical dots, no blur, 8-bit noise."""
+        return (self.background_level == 0 and self.background_specks == 0
+                and self.marker_size_range == (1.0, 1.0)
+                and self.marker_contrast_range == (1.0, 1.0)
+                and (self.exposure == 0 or self.exposure_samples == 1) and self.bit_depth == 8)
+
+
+@dataclass(frozen=True)
+class Appearance:
+    """What stays fixed over a flight in realistic images (:func:`make_appearance`).
+
+    Attributes
+    ----------
+    background : (C, H, W) float32 ndarray
+        Each camera's noise-free backdrop, DN.
+    marker_sigma : (C, M) ndarray
+        Dot standard deviation of each marker in each camera, px.
+    marker_amplitude : (C, M) ndarray
+        Dot peak brightness, DN.
+    """
+
+    background: np.ndarray
+    marker_sigma: np.ndarray
+    marker_amplitude: np.ndarray
+
+
+def make_appearance(rig, n_marker: int, *, config: RenderConfig | None = None,
+                    rng=None) -> Appearance:
+    """Backdrops and marker dots of a flight (deterministic in ``rng``).
+
+    The backdrop is ``background_level`` times ``(1 + background_texture * texture)`` times a
+    vignetting (``cos^4`` of the field angle, floored at 0.5) and a light gradient across the
+    image (0.8 to 1.2 in a random direction), plus ``background_specks`` Gaussian specks per
+    megapixel (sigma 0.7-2 px, 20-90 DN). The texture is white noise smoothed at 2, 8 and 32 px
+    and normalised to unit standard deviation.
+
+    Parameters
+    ----------
+    rig : CameraRig
+        Cameras (their sizes and focal lengths).
+    n_marker : int
+    config : RenderConfig, keyword-only
+    rng : numpy.random.Generator or int, keyword-only
+
+    Returns
+    -------
+    Appearance
+    """
+    from scipy.ndimage import gaussian_filter
+
+    config = RenderConfig() if config is None else config
+    gen = np.random.default_rng(rng)
+    sizes = {tuple(c.size) for c in rig}
+    if len(sizes) != 1:
+        raise InputError(f"make_appearance stacks the backdrops: the cameras must share one "
+                         f"size; got {sorted(sizes)}")
+    w, h = sizes.pop()
+    backgrounds = []
+    for cam in rig:
+        texture = np.zeros((h, w))
+        for scale, weight in ((2.0, 0.3), (8.0, 0.5), (32.0, 1.0)):
+            layer = gaussian_filter(gen.standard_normal((h, w)), scale, mode="wrap")
+            texture += weight * layer / max(layer.std(), 1e-12)
+        texture /= max(texture.std(), 1e-12)
+        v, u = np.mgrid[0:h, 0:w].astype(float)
+        x = (u - cam.K[0, 2]) / cam.K[0, 0]
+        y = (v - cam.K[1, 2]) / cam.K[1, 1]
+        vignette = np.maximum(1.0 / (1.0 + x * x + y * y) ** 2, 0.5)
+        angle = gen.uniform(0, 2 * np.pi)
+        ramp = (np.cos(angle) * (u / w - 0.5) + np.sin(angle) * (v / h - 0.5))
+        gradient = 1.0 + 0.4 * ramp
+        backdrop = config.background_level * np.clip(
+            1 + config.background_texture * texture, 0.05, None) * vignette * gradient
+        n_specks = gen.poisson(config.background_specks * w * h / 1e6)
+        if n_specks:
+            where = gen.uniform([0, 0], [w - 1, h - 1], size=(n_specks, 2))
+            for sigma, uv in zip(gen.uniform(0.7, 2.0, n_specks), where, strict=True):
+                _add_markers(backdrop, uv[None], gen.uniform(20, 90), sigma)
+        backgrounds.append(backdrop.astype(np.float32))
+    n_cam = len(backgrounds)
+    size = gen.uniform(*config.marker_size_range, size=(n_cam, n_marker))
+    contrast = gen.uniform(*config.marker_contrast_range, size=(n_cam, n_marker))
+    return Appearance(background=np.stack(backgrounds),
+                      marker_sigma=config.marker_sigma * size,
+                      marker_amplitude=config.marker_amplitude * contrast)
+
+
+def interpolate_poses(q, times) -> np.ndarray:
+    """Poses at fractional frame ``times (...)`` from poses ``q (F, n_q)`` at integer frames.
+
+    Cubic spline per entry (not-a-knot; linear for fewer than 4 frames), extrapolated half a
+    frame beyond the ends; the quaternion is renormalised. At 1000 frames/s and 10 Hz the cubic
+    is accurate to about 1e-6 of a joint's amplitude within a frame interval.
+
+    Returns
+    -------
+    (..., n_q) ndarray
+    """
+    from scipy.interpolate import CubicSpline, interp1d
+
+    q = np.asarray(q, dtype=float)
+    times = np.asarray(times, dtype=float)
+    frames = np.arange(len(q), dtype=float)
+    if len(q) == 1:
+        return np.broadcast_to(q[0], (*times.shape, q.shape[1])).copy()
+    if len(q) >= 4:
+        out = CubicSpline(frames, q, axis=0, extrapolate=True)(times)
+    else:
+        out = interp1d(frames, q, axis=0, fill_value="extrapolate")(times)
+    quat = out[..., 3:7]
+    out[..., 3:7] = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
+    return out
 
 
 @dataclass(frozen=True)
@@ -315,11 +513,16 @@ def _triangle_shade(vertices, triangles, part, center, config: RenderConfig):
 
 
 def _add_markers(signal, uv, amplitude, sigma):
-    """Add Gaussian dots at sub-pixel ``uv (M, 2)`` to the float image ``signal`` in place."""
+    """Add Gaussian dots at sub-pixel ``uv (M, 2)`` to the float image ``signal`` in place.
+
+    ``amplitude`` (DN) and ``sigma`` (px) are scalars or ``(M,)`` arrays.
+    """
     if not len(uv):
         return
     h, w = signal.shape
-    r = int(np.ceil(3.5 * sigma))
+    amplitude = np.broadcast_to(np.asarray(amplitude, dtype=float), (len(uv),))[:, None]
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (len(uv),))[:, None]
+    r = int(np.ceil(3.5 * sigma.max()))
     off = np.arange(-r, r + 1)
     du, dv = np.meshgrid(off, off)
     base = np.round(uv).astype(np.int64)
@@ -370,6 +573,34 @@ def _noisy_uint8(signal, rng, config: RenderConfig, region):
     return out
 
 
+def _sensor(signal, rng, config: RenderConfig) -> np.ndarray:
+    """Sensor model of realistic images: shot + read noise over the whole frame, a
+    ``bit_depth``-bit ADC, then the top 8 bits (rounded), as uint8 ``(H, W)``."""
+    if not config.noise:
+        return np.clip(np.rint(signal), 0, 255).astype(np.uint8)
+    shot = signal / config.gain if np.isfinite(config.gain) else 0.0
+    sd = np.sqrt(float(config.read_noise) ** 2 + shot)
+    noisy = signal + rng.standard_normal(signal.shape, dtype=np.float32) * sd
+    levels = float(2 ** (int(config.bit_depth) - 8))
+    adc = np.clip(np.rint(noisy * levels), 0, 256 * levels - 1)
+    return np.clip(np.rint(adc / levels), 0, 255).astype(np.uint8)
+
+
+def _marker_visibility(vert_uv, vert_depth, triangles, marker_xyz, marker_vertex, camera,
+                       config: RenderConfig):
+    """Projected markers ``(M, 2)`` px and their visibility ``(M,)`` (module docstring)."""
+    w, h = camera.size
+    uv = camera.project(marker_xyz)
+    z = camera.depth(marker_xyz)
+    with np.errstate(invalid="ignore"):
+        in_image = ((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5)
+                    & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5) & (z > 0))
+    own = (triangles[None, :, :] == marker_vertex[:, None, None]).any(axis=-1)     # (M, T)
+    surface, _ = surface_depth_at(vert_uv[triangles], vert_depth[triangles],
+                                  np.where(in_image[:, None], uv, 0.0), ignore=own)
+    return uv, in_image & (z <= surface + config.depth_tolerance)
+
+
 def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camera, *,
                 config: RenderConfig | None = None, rng=None, drawn=None) -> View:
     """Render one camera's view of one posed mesh.
@@ -409,15 +640,8 @@ def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camer
     depth_buf, tri_buf = rasterize(vert_uv[triangles], vert_depth[triangles], camera.size)
 
     # ---- visibility: the depth test at each marker's image position
-    uv = camera.project(marker_xyz)
-    z = camera.depth(marker_xyz)
-    with np.errstate(invalid="ignore"):
-        in_image = ((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5)
-                    & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5) & (z > 0))
-    own = (triangles[None, :, :] == marker_vertex[:, None, None]).any(axis=-1)     # (M, T)
-    surface, _ = surface_depth_at(vert_uv[triangles], vert_depth[triangles],
-                                  np.where(in_image[:, None], uv, 0.0), ignore=own)
-    visible = in_image & (z <= surface + config.depth_tolerance)
+    uv, visible = _marker_visibility(vert_uv, vert_depth, triangles, marker_xyz, marker_vertex,
+                                     camera, config)
 
     # ---- image
     shade = _triangle_shade(vertices, triangles, np.asarray(part), camera.center, config)
@@ -435,13 +659,18 @@ def render_view(mesh_vertices, triangles, part, marker_xyz, marker_vertex, camer
 
 
 def render_frame(model, q, rig, *, config: RenderConfig | None = None, rng=None,
-                 lengths=None, scale=None, marker_shift=None, drawn=None) -> RenderedFrame:
+                 lengths=None, scale=None, marker_shift=None, drawn=None, appearance=None,
+                 exposure_q=None) -> RenderedFrame:
     """Render one pose ``q (n_q,)`` of ``model`` in every camera of ``rig``.
 
     ``lengths`` (bone lengths, m) and ``scale`` (overall size factor) describe an animal other
     than the model's default one (so does a :meth:`~ArticulatedModel.personalised` model).
     ``marker_shift (M, 3)`` (m, world frame) moves the markers off the model's positions (skin
     sliding over the bone); ``drawn (M,)`` bool selects the markers that carry a dot.
+    Realistic images (``not config.plain``) need the flight's ``appearance``
+    (:func:`make_appearance`) and, for motion blur, the poses over the exposure
+    ``exposure_q (S, n_q)`` (:func:`interpolate_poses`); visibility and ``uv`` are those of
+    ``q``, the frame time.
 
     Returns
     -------
@@ -457,6 +686,11 @@ def render_frame(model, q, rig, *, config: RenderConfig | None = None, rng=None,
         raise InputError(f"render_frame stacks the cameras' images: they must share one size; "
                          f"got {sorted(sizes)} (render them one by one with render_view)")
     rng = np.random.default_rng(rng)
+    config = RenderConfig() if config is None else config
+    if not config.plain or appearance is not None or exposure_q is not None:
+        return _render_realistic(model, q, rig, config=config, rng=rng, lengths=lengths,
+                                 scale=scale, marker_shift=marker_shift, drawn=drawn,
+                                 appearance=appearance, exposure_q=exposure_q)
     mesh = model.mesh(q, lengths=lengths, scale=scale)
     markers = model.marker_positions(q, lengths=lengths, scale=scale)
     if marker_shift is not None:
@@ -468,19 +702,81 @@ def render_frame(model, q, rig, *, config: RenderConfig | None = None, rng=None,
                          uv=np.stack([v.uv for v in views]))
 
 
+def _render_realistic(model, q, rig, *, config, rng, lengths, scale, marker_shift, drawn,
+                      appearance, exposure_q) -> RenderedFrame:
+    """:func:`render_frame` for realistic images: backdrop, varied dots, blur, ADC noise."""
+    if appearance is None:
+        raise InputError("realistic images need the flight's Appearance (make_appearance): "
+                         "backdrops and dots stay fixed over a flight")
+    n_marker = model.n_marker
+    if appearance.marker_sigma.shape != (len(rig), n_marker):
+        raise InputError(f"appearance is for {appearance.marker_sigma.shape} (camera, marker); "
+                         f"this rig and model need {(len(rig), n_marker)}")
+    shift = 0.0 if marker_shift is None else np.asarray(marker_shift, dtype=float)
+    drawn = np.ones(n_marker, bool) if drawn is None else np.asarray(drawn, dtype=bool)
+    mesh = model.mesh(q, lengths=lengths, scale=scale)
+    markers = model.marker_positions(q, lengths=lengths, scale=scale) + shift
+    poses = q[None] if exposure_q is None else np.asarray(exposure_q, dtype=float)
+    sub_meshes = [model.mesh(p, lengths=lengths, scale=scale) for p in poses]
+    sub_markers = model.marker_positions(poses, lengths=lengths, scale=scale) + shift
+    tris, part = mesh.triangles, np.asarray(mesh.part)
+    images, visible, uvs = [], [], []
+    for k, cam in enumerate(rig):
+        uv, vis = _marker_visibility(cam.project(mesh.vertices), cam.depth(mesh.vertices), tris,
+                                     markers, mesh.marker_vertex, cam, config)
+        # a marker visible at the frame time is drawn over the whole exposure (the dot is on
+        # top of the surfaces in either case; a dot emerging mid-exposure is not modelled)
+        dots = vis & drawn
+        total = np.zeros(appearance.background.shape[1:], dtype=np.float32)
+        for sub, sub_xyz in zip(sub_meshes, sub_markers, strict=True):
+            _, tri_buf = rasterize(cam.project(sub.vertices)[tris], cam.depth(sub.vertices)[tris],
+                                   cam.size)
+            signal = appearance.background[k].copy()
+            covered = tri_buf >= 0
+            shade = _triangle_shade(sub.vertices, tris, part, cam.center, config)
+            signal[covered] = shade[tri_buf[covered]]
+            if config.markers:
+                _add_markers(signal, cam.project(sub_xyz)[dots],
+                             appearance.marker_amplitude[k, dots],
+                             appearance.marker_sigma[k, dots])
+            total += signal
+        images.append(_sensor(total / len(poses), rng, config))
+        visible.append(vis)
+        uvs.append(uv)
+    return RenderedFrame(images=np.stack(images), visible=np.stack(visible), uv=np.stack(uvs))
+
+
+def exposure_poses(q, config: RenderConfig) -> np.ndarray | None:
+    """Poses ``(F, S, n_q)`` over each frame's exposure (None without motion blur).
+
+    ``S = config.exposure_samples`` poses evenly spread over ``config.exposure`` frame
+    intervals centred on each frame time (:func:`interpolate_poses`).
+    """
+    n = int(config.exposure_samples)
+    if config.exposure == 0 or n == 1:
+        return None
+    q = np.asarray(q, dtype=float)
+    offsets = (np.arange(n) / (n - 1) - 0.5) * config.exposure
+    return interpolate_poses(q, np.arange(len(q))[:, None] + offsets)
+
+
 def render_frames(model, q, rig, *, config: RenderConfig | None = None, rng=None, lengths=None,
-                  scale=None, marker_shift=None, drawn=None):
+                  scale=None, marker_shift=None, drawn=None, appearance=None):
     """Render poses ``q (F, n_q)`` one frame at a time (a generator of :class:`RenderedFrame`).
 
     Frames are produced lazily so a long sequence never sits in memory; the noise of frame
     ``f`` comes from its own generator spawned from ``rng``, so any frame can be re-rendered
     alone (``render_frame(model, q[f], rig, rng=frame_generators(rng, F)[f])``).
-    ``marker_shift (F, M, 3)`` m and ``drawn (M,)``: see :func:`render_frame`.
+    ``marker_shift (F, M, 3)`` m, ``drawn (M,)`` and ``appearance``: see
+    :func:`render_frame`; the poses over each exposure come from :func:`exposure_poses`.
     """
     q = np.asarray(q, dtype=float)
+    config = RenderConfig() if config is None else config
+    sub = exposure_poses(q, config)
     for f, gen in enumerate(frame_generators(rng, len(q))):
         yield render_frame(model, q[f], rig, config=config, rng=gen, lengths=lengths,
-                           scale=scale, drawn=drawn,
+                           scale=scale, drawn=drawn, appearance=appearance,
+                           exposure_q=None if sub is None else sub[f],
                            marker_shift=None if marker_shift is None else marker_shift[f])
 
 

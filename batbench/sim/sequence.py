@@ -62,7 +62,7 @@ from batbench.schema import (
     truth_dataset,
 )
 from batbench.sim.kinematics import FlightConfig, wingbeat
-from batbench.sim.render import RenderConfig, render_frames
+from batbench.sim.render import RenderConfig, make_appearance, render_frames
 from batbench.sim.rig import CalibrationPerturbation, corridor_rig, perturb_rig
 
 __all__ = ["SimulationConfig", "SimulationConfigError", "SimulationPlan", "TrueAnimal",
@@ -482,6 +482,8 @@ class SimulationPlan:
         True world marker positions, m.
     observed : tuple of int
         Model-marker indices of the observed markers (``config.markers``; all by default).
+    appearance_seed : numpy.random.SeedSequence
+        Seed of the backdrops and dots of realistic images (:func:`make_appearance`).
     """
 
     config: SimulationConfig
@@ -496,6 +498,7 @@ class SimulationPlan:
     calibration: CalibrationPerturbation = None
     marker_xyz: np.ndarray = None
     observed: tuple = ()
+    appearance_seed: np.random.SeedSequence = None
 
 
 def _observed_markers(model, names) -> tuple[int, ...]:
@@ -523,7 +526,7 @@ def prepare(config: SimulationConfig | None = None) -> SimulationPlan:
     model = load(config.model)
     observed = _observed_markers(model, config.markers)
     (s_flight, s_rig, s_render, s_obs, s_click, s_animal, s_calib, s_outlier,
-     _s_appearance) = np.random.SeedSequence(config.seed).spawn(9)
+     s_appearance) = np.random.SeedSequence(config.seed).spawn(9)
     flight = wingbeat(model, config.n_frames, config=config.flight,
                       rng=np.random.default_rng(s_flight) if config.vary else None)
     animal = draw_animal(model, config.n_frames, fps=flight.config.fps, config=config,
@@ -537,7 +540,8 @@ def prepare(config: SimulationConfig | None = None) -> SimulationPlan:
     return SimulationPlan(config=config, model=model, flight=flight, rig=rig,
                           render_seed=s_render, observation_seed=s_obs, click_seed=s_click,
                           outlier_seed=s_outlier, animal=animal, calibration=calibration,
-                          marker_xyz=marker_xyz, observed=observed)
+                          marker_xyz=marker_xyz, observed=observed,
+                          appearance_seed=s_appearance)
 
 
 def _truth_attrs(config, calibration, outlier_fraction, observed_names) -> dict:
@@ -618,9 +622,14 @@ def simulate(out, config: SimulationConfig | None = None, *, overwrite: bool = F
     try:
         visible = np.zeros((n_frames, n_cam, n_marker), dtype=bool)
         uv = np.zeros((n_frames, n_cam, n_marker, 2))
+        appearance = None
+        if not config.render.plain:
+            appearance = make_appearance(rig, n_marker, config=config.render,
+                                         rng=np.random.default_rng(plan.appearance_seed))
         frames = render_frames(animal.model, flight.q, rig, config=config.render,
                                rng=plan.render_seed, scale=animal.scale, drawn=drawn,
-                               marker_shift=animal.marker_shift(flight.q))
+                               marker_shift=animal.marker_shift(flight.q),
+                               appearance=appearance)
         bar = tqdm(frames, total=n_frames, desc=f"simulate {out.name}", unit="frame",
                    disable=not progress)
         if config.video == "mkv":
