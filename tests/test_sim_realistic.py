@@ -157,3 +157,22 @@ def test_realistic_flight_is_readable_and_records_its_settings(tmp_path):
     # the same seed gives the same images
     again = open_sequence(simulate(tmp_path / "again", config))
     np.testing.assert_array_equal(again.frames("cam1", 2), seq.frames("cam1", 2))
+
+
+def test_image_realism_benchmark_fast_version(monkeypatch, capsys):
+    """The benchmark tracks both kinds of image; realistic dots are measured less precisely."""
+    import importlib
+    import json
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    bench = importlib.import_module("image_realism")
+    bench.main(["--seeds", "21", "--frames", "6", "--size", "512", "512", "--json"])
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    by = {r["kind"]: r for r in report["results"]}
+    assert set(by) == {"plain", "realistic"}
+    for r in by.values():
+        assert r["frames"] == 6 and r["seed"] == 21
+        assert 0 < r["filtered"]["rms"] < 5
+        assert 0 < r["marker_mm"]["median"] <= r["marker_mm"]["p95"]
+    assert by["realistic"]["corner_median_px"] > by["plain"]["corner_median_px"]
