@@ -216,8 +216,8 @@ def truth_dataset(q, joint_angle_deg, marker_xyz, uv, visible, *, frames, fps, c
 
 
 # ---------------------------------------------------------------- the simulated animal's truth
-# (truth.nc of ``batbench simulate``: the true animal differs from the model the tracker uses)
-SEGMENT = "segment"
+# (truth.nc of ``batbench simulate``: the true animal differs from the model the tracker uses;
+# its segment_length and marker_offset are declared with the track's, above)
 
 
 class Outlier(IntEnum):
@@ -231,12 +231,9 @@ class Outlier(IntEnum):
 OUTLIER_MEANINGS = " ".join(s.name.lower() for s in Outlier)
 
 VARIABLES.update({
-    "segment_length": ((SEGMENT,), "m", "bone length of the animal (both sides)"),
-    "marker_offset": ((MARKER, XYZ_AXIS), "m", "offset of the skin marker from its skeleton "
-                                               "point, in the frame of its segment"),
     "marker_drift": ((FRAME, MARKER, XYZ_AXIS), "m", "slow skin sliding: change of the marker "
                                                      "offset over the flight, segment frame"),
     "outlier": ((FRAME, CAMERA, MARKER), "1", "gross error of the 2D observation"),
 })
 
-__all__ += ["SEGMENT", "Outlier", "OUTLIER_MEANINGS"]
+__all__ += ["Outlier", "OUTLIER_MEANINGS"]
