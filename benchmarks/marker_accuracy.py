@@ -20,8 +20,17 @@ default (``shipped``) adds the within-limb correlation of the noise. ``--kinds``
 the seeds whose coordination differs from the training flights' (``flight_kinds.py``), to show
 what the learned prior costs when a bat moves otherwise.
 
+``--mismatch`` adds flights whose animal is not the model (``MISMATCH``: bone lengths drawn
+with 8% sd, skin markers 3 mm off their joints, a calibration 1 px RMS off the rig that
+rendered, 1% gross outliers), tracked with personalisation as ``batbench track`` does, once
+through all 32 markers and once through 12 (both wings' d3 tip, wrist, d5 tip, elbow and
+shoulder, both ankles; no body marker, no clicks). Beside the angles it reports the bone
+lengths' median absolute relative error against the true animal's, the NIS per measurement,
+and the markers' 3D error against the truth.
+
 Usage: ``python benchmarks/marker_accuracy.py [--seeds 11 12] [--frames 240]
-[--variants shipped paper pose-prior] [--kinds "as trained" "legs shifted"] [--json]``
+[--variants shipped paper pose-prior] [--kinds "as trained" "legs shifted"] [--mismatch]
+[--no-sample] [--json]``
 """
 
 from __future__ import annotations
@@ -87,6 +96,45 @@ def baseline(path):
             "worst": float(np.sqrt(np.nanmean(err**2, axis=0)).max())}
 
 
+MISMATCH = {"bone_length_sd": 0.08, "marker_offset_sd": 0.003, "calibration_error": 1.0,
+            "outlier_rate": 0.01}
+TWELVE = tuple(f"{s}_{m}" for s in ("left", "right")
+               for m in ("d3_tip", "wrist", "d5_tip", "elbow", "shoulder", "ankle"))
+
+
+def evaluate_mismatch(path, *, markers=None):
+    """A mismatched flight tracked with personalisation (all markers, or a subset, no clicks)."""
+    seq = open_sequence(path)
+    obs = seq.observations
+    if markers is not None:
+        obs = obs.sel(marker=list(markers)).drop_vars(
+            [v for v in obs.data_vars if v.startswith("click")])
+    start = time.perf_counter()
+    tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps, personalise=True)
+    tracker.initialize()
+    tracker.run(progress=False)
+    elapsed = time.perf_counter() - start
+    ds, smoothed, truth = tracker.ds, tracker.smooth(), seq.truth
+    rel = ds.segment_length.values / truth.segment_length.values - 1
+    names = list(markers) if markers is not None else list(truth.marker.values)
+    err3d = np.linalg.norm(ds.marker_xyz.sel(marker=names).values
+                           - truth.marker_xyz.sel(marker=names).values, axis=-1)
+    return {
+        "sequence": f"{Path(path).name}" + ("" if markers is None else f" ({len(names)} markers)"),
+        "frames": tracker.n_frames,
+        "filtered": errors(ds, truth),
+        "smoothed": errors(smoothed, truth),
+        "bone_length_median_abs_rel_error": float(np.median(np.abs(rel))),
+        "nis_per_measurement": float(np.nanmean(ds.nis / ds.n_measurements)),
+        "marker_error_median_m": float(np.nanmedian(err3d)),
+        "marker_error_p95_m": float(np.nanpercentile(err3d, 95)),
+        "diverged_frames": int(ds.diverged.sum()),
+        "restarts": int(ds.restarted.sum()),
+        "tracked_every_frame": bool(ds.q.notnull().all()),
+        "seconds": elapsed,
+    }
+
+
 def variant_config(name: str) -> TrackerConfig:
     """The tracker configuration of a ``--variants`` name."""
     independent = replace(ProcessNoise.for_model("bat52"), correlation=())
@@ -133,9 +181,11 @@ def main(argv=None):
                         choices=["shipped", "pose-prior", "paper"])
     parser.add_argument("--kinds", nargs="*", default=["as trained"], choices=list(KINDS),
                         help="kinds of flight simulated for the seeds (the sample is as trained)")
+    parser.add_argument("--mismatch", action="store_true",
+                        help="also flights of an animal that is not the model (see MISMATCH)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    results = []
+    results, mismatched = [], []
     with tempfile.TemporaryDirectory() as tmp:
         paths = [] if args.no_sample else [(SAMPLE, "as trained")]
         for kind in args.kinds:
@@ -158,9 +208,30 @@ def main(argv=None):
                       f"baseline {b['rms']:.2f} deg, incomplete frames "
                       f"{b['fraction_frames_incomplete']:.0%}; {r['frames_per_second']:.0f} "
                       f"frames/s, filter {r['filter_share']:.0%} of it")
+        if args.mismatch:
+            for seed in args.seeds:
+                out = Path(tmp) / f"seed{seed}_mismatch"
+                simulate(out, SimulationConfig(seed=seed, n_frames=args.frames, **MISMATCH),
+                         progress=False)
+                for markers in (None, TWELVE):
+                    r = evaluate_mismatch(out, markers=markers)
+                    mismatched.append(r)
+                    f, s = r["filtered"], r["smoothed"]
+                    print(f"mismatched {r['sequence']:>24}: filtered {f['rms']:.2f} deg (worst "
+                          f"{f['worst']:.2f} {f['worst_joint']}), smoothed {s['rms']:.2f} "
+                          f"(worst {s['worst']:.2f}), within 2 sigma {f['within_2sigma']:.1%} / "
+                          f"{s['within_2sigma']:.1%}; bones "
+                          f"{r['bone_length_median_abs_rel_error']:.1%}; NIS/measurement "
+                          f"{r['nis_per_measurement']:.2f}; markers "
+                          f"{1e3 * r['marker_error_median_m']:.2f} mm median, "
+                          f"{1e3 * r['marker_error_p95_m']:.2f} p95; diverged "
+                          f"{r['diverged_frames']}, restarts {r['restarts']}")
     summary = {
-        "median_frames_per_second": float(np.median([r["frames_per_second"] for r in results])),
-        "median_filter_share": float(np.median([r["filter_share"] for r in results])),
+        "mismatched": mismatched,
+        "median_frames_per_second": float(np.median([r["frames_per_second"] for r in results]))
+        if results else None,
+        "median_filter_share": float(np.median([r["filter_share"] for r in results]))
+        if results else None,
         "results": results,
     }
     if args.json:

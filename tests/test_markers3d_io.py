@@ -25,7 +25,7 @@ def test_round_trip_with_units_axes_and_gaps(tmp_path):
     path.write_text("\n".join(rows) + "\n")
     t = read_marker_table(path, units="cm", axes=BROWN_TO_BATBENCH_AXES)
     assert t.names == ("a", "b")
-    expected = np.stack([xyz[..., 0], xyz[..., 2], -xyz[..., 1]], -1) / 100
+    expected = np.stack([xyz[..., 0], xyz[..., 2], xyz[..., 1]], -1) / 100
     np.testing.assert_allclose(t.xyz, expected)
     np.testing.assert_allclose(t["b"], expected[:, 1])
     assert "cm -> m" in t.convention
@@ -55,5 +55,9 @@ def test_real_brown_flight_forearm_length():
     t = read_marker_table(path, units="cm", axes=BROWN_TO_BATBENCH_AXES)
     d = np.linalg.norm(t["elbR"] - t["wstR"], axis=-1)
     assert abs(np.nanmean(d) - 0.0623) < 0.0005 and abs(np.nanstd(d) - 0.0015) < 0.0003
-    # right wing towards -Y in batbench's world: the wrist is right of the sternum
+    # right wing towards -Y in batbench's world: the wrist is right of the sternum; the bat is
+    # upright: shoulders above the sternum, ankles below the shoulders, head forward
     assert np.nanmean(t["wstR"][:, 1] - t["str"][:, 1]) < -0.02
+    assert np.nanmean(t["shdR"][:, 2] - t["str"][:, 2]) > 0.005
+    assert np.nanmean(t["ankR"][:, 2] - t["shdR"][:, 2]) < -0.01
+    assert np.nanmean(t["str"][:, 0] - t["lmb"][:, 0]) > 0.01

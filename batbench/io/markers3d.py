@@ -20,9 +20,13 @@ __all__ = ["MarkerTable", "read_marker_table", "BROWN_TO_BATBENCH_AXES"]
 _UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 _COLUMN = re.compile(r"^(?P<name>.+)_(?P<axis>[XYZxyz])$")
 
-#: The Brown bat-flight files' frame (x forward, y down the beat, right wing towards -z) to
-#: batbench's z-up world: X = x, Y = z, Z = -y (README of ``realdata/brown_bat_3d``).
-BROWN_TO_BATBENCH_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+#: The Brown bat-flight files' frame to batbench's z-up world: X = x (forward), Y = z (the
+#: right wing extends towards -z), Z = y (up). The data's README takes y as down, which would
+#: make the frame right-handed, but then in all four flights the shoulder marker sits 11 mm
+#: BELOW the sternum and the ankles 20-30 mm ABOVE the shoulder: the bat would fly on its back.
+#: With y up it is a bat, and the file's frame is left-handed; this matrix is then a
+#: reflection (determinant -1), which keeps the right wing a right wing.
+BROWN_TO_BATBENCH_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
 
 
 @dataclass(frozen=True)
@@ -61,8 +65,10 @@ def read_marker_table(path, *, units: str = "m", axes=None) -> MarkerTable:
     units : {"m", "cm", "mm"}
         Units of the file's numbers.
     axes : (3, 3) array_like, optional
-        Rotation from the file's axes to batbench's world axes (``world = axes @ file``), e.g.
-        :data:`BROWN_TO_BATBENCH_AXES`; default the identity.
+        Orthonormal matrix from the file's axes to batbench's right-handed world axes
+        (``world = axes @ file``), e.g. :data:`BROWN_TO_BATBENCH_AXES`; default the identity.
+        A reflection (determinant -1) is allowed: it is what a file written in a left-handed
+        frame needs.
 
     Returns
     -------
@@ -78,8 +84,9 @@ def read_marker_table(path, *, units: str = "m", axes=None) -> MarkerTable:
     if units not in _UNITS:
         raise FormatError(f"units must be one of {sorted(_UNITS)}, got {units!r}")
     R = np.eye(3) if axes is None else np.asarray(axes, dtype=float)
-    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3)) or np.linalg.det(R) < 0:
-        raise FormatError("axes must be a 3x3 rotation (orthonormal, determinant +1)")
+    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3)):
+        raise FormatError("axes must be an orthonormal 3x3 matrix (a rotation, or a reflection "
+                          "for a file in a left-handed frame)")
     try:
         lines = path.read_text(encoding="utf-8-sig").splitlines()
     except UnicodeDecodeError:
