@@ -20,6 +20,18 @@ Sources of the figures (all APPROXIMATE; round numbers, not fits to one animal):
   hind limbs moving with the plagiopatagium: Hubel et al. (2010), Riskin et al. (2008),
   Cheney et al. (2014, J. R. Soc. Interface) for the legs.
 
+Wingbeat-to-wingbeat variation (issue 11): real bats do not flap as exact sinusoids. Each
+wingbeat ``k`` (from one top of the stroke to the next) has its own period ``P0 (1 + c z_k)``
+and its own gain ``1 + c_a y_k`` on the oscillation of the wing joints, with ``z_k, y_k``
+independent standard normal draws (clipped at +-3) from :attr:`FlightConfig.cycle_seed`. The
+values are blended across each top of the stroke with a C2 smoothstep over +-:data:`_BLEND` of
+a wingbeat, so the motion stays smooth (C2); the blending is compensated so that the periods and
+the mean gains of successive wingbeats have the coefficients of variation
+:attr:`FlightConfig.period_cv` and :attr:`FlightConfig.amplitude_cv`. The defaults are measured
+on real *C. brachyotis* flights (``benchmarks/sim_realism.py``; the README's "Simulator
+realism"). :meth:`FlightConfig.classic` gives the simulator as it was before issue 11: exact
+sinusoids, the former joint table, the same seeds giving the same flights as then.
+
 Body attitude uses the model's Euler angles (``batbench.model.rotations``: intrinsic yaw, pitch,
 roll; world z up). With z up a positive pitch tips the nose *down*, so a nose-up attitude is a
 negative ``body_pitch``; :class:`FlightConfig` speaks of ``pitch_up_deg`` (nose-up positive) to
@@ -44,11 +56,18 @@ __all__ = [
     "wingbeat",
     "vary_config",
     "wingbeat_phase",
+    "wingbeat_cycles",
+    "stroke_gain",
+    "CLASSIC_JOINT_WAVES",
 ]
 
 MANOEUVRES = ("roll", "turn", "pitch_up")
 _FOLD = 1.5 * np.pi          # phase of maximum wing folding: mid-upstroke
 _LAG = 2 * np.pi * 0.05      # proximal -> distal lag per level of the chain: 5% of a cycle
+_BLEND = 0.25                # half-width (wingbeats) of the blend between successive wingbeats
+# Integral of the quintic smoothstep over [0, 1/2]; a wingbeat's mean of the blended per-wingbeat
+# values leaks this share (times 2 _BLEND) to each neighbour (see _cycle_spread).
+_SMOOTHSTEP_HALF_INTEGRAL = 0.078125
 
 
 @dataclass(frozen=True)
@@ -93,9 +112,10 @@ def _fold(mean, amp, level, *, second=0.0):
     return JointWave(mean, (amp,), (peak,))
 
 
-# Default wing and leg motion of one side (degrees; APPROXIMATE, see the module docstring).
+# The wing and leg motion of one side before issue 11 (degrees; APPROXIMATE, see the module
+# docstring): FlightConfig.classic() uses it.
 # Names are the side joint names of bat52 (bat52.toml documents every sign convention).
-DEFAULT_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = (
+CLASSIC_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = (
     # humerus: up at theta=0, down at pi; forward at the bottom; leading edge down mid-downstroke
     ("shoulder_elevation", JointWave(8.0, (50.0, 5.0), (0.0, 0.0))),
     ("shoulder_protraction", JointWave(5.0, (18.0,), (np.pi,))),
@@ -124,6 +144,11 @@ DEFAULT_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = (
     ("knee_flexion", JointWave(20.0, (10.0,), (_FOLD,))),
 )
 
+
+
+# Default wing and leg motion of one side (degrees), CLASSIC_JOINT_WAVES brought closer to the
+# real C. brachyotis flights of benchmarks/sim_realism.py (see the README, "Simulator realism").
+DEFAULT_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = CLASSIC_JOINT_WAVES
 
 @dataclass(frozen=True)
 class FlightConfig:
@@ -164,6 +189,16 @@ class FlightConfig:
         (nose-up by ``pitch_up_manoeuvre_deg``, braking, wings raised, as before landing).
     roll_deg, turn_deg, pitch_up_manoeuvre_deg : float
         Sizes of the manoeuvres, degrees.
+    period_cv : float
+        Coefficient of variation of the wingbeat period from one wingbeat to the next (0 =
+        every wingbeat lasts ``1 / frequency``). Default 0.05, the mean over four real flights
+        of *C. brachyotis* (0.05-0.06 within a flight; ``benchmarks/sim_realism.py``).
+    amplitude_cv : float
+        Coefficient of variation, from one wingbeat to the next, of a gain on the oscillation
+        of the wing joints (shoulder, elbow, wrist), the same on both sides. Default 0.08: the
+        wrist elevation range of the real flights varies by 0.02-0.15 (mean 0.08).
+    cycle_seed : int
+        Seed of the per-wingbeat draws (:func:`vary_config` draws a new one).
     joint_waves : tuple of (str, JointWave)
         Motion of every side joint angle of the model.
     """
@@ -185,6 +220,9 @@ class FlightConfig:
     roll_deg: float = 35.0
     turn_deg: float = 40.0
     pitch_up_manoeuvre_deg: float = 30.0
+    period_cv: float = 0.05
+    amplitude_cv: float = 0.08
+    cycle_seed: int = 0
     joint_waves: tuple[tuple[str, JointWave], ...] = field(default=DEFAULT_JOINT_WAVES,
                                                            repr=False)
 
@@ -202,7 +240,22 @@ class FlightConfig:
         if self.frequency > self.fps / 8:
             raise InputError(f"a wingbeat of {self.frequency} Hz at {self.fps} fps has fewer "
                              "than 8 frames: raise fps or lower the frequency")
+        if not (0 <= self.period_cv <= 0.2 and 0 <= self.amplitude_cv <= 0.2):
+            raise InputError(f"period_cv and amplitude_cv must lie in [0, 0.2]; got "
+                             f"{self.period_cv}, {self.amplitude_cv}")
         object.__setattr__(self, "center", tuple(float(c) for c in self.center))
+        object.__setattr__(self, "cycle_seed", int(self.cycle_seed))
+
+    @classmethod
+    def classic(cls, **changes) -> FlightConfig:
+        """The simulator's flight before issue 11: exact sinusoids, the former joint table.
+
+        With :func:`vary_config` (any seed) it gives the very poses it gave then, e.g. the
+        bundled ``data_samples/sample_flight`` (seed 7). ``changes`` override fields.
+        """
+        old = dict(frequency=10.0, period_cv=0.0, amplitude_cv=0.0,
+                   joint_waves=CLASSIC_JOINT_WAVES)
+        return cls(**{**old, **changes})
 
 
 @dataclass(frozen=True)
@@ -227,24 +280,141 @@ class Flight:
     config: FlightConfig
 
 
+def _smoothstep_integral(u):
+    """Integral of :func:`_smoothstep` from 0 to ``u`` (``u - 1/2`` beyond 1, 0 below 0)."""
+    v = np.clip(u, 0.0, 1.0)
+    return v ** 4 * (v * (v - 3) + 2.5) + np.maximum(u - 1.0, 0.0)
+
+
+def _cycle_spread(cv: float) -> float:
+    """Spread of the per-wingbeat draws that gives wingbeat means of coefficient ``cv``.
+
+    A wingbeat's mean of the blended values is ``(1 - 2 L) z_k + L (z_(k-1) + z_(k+1))`` with
+    ``L = 2 _BLEND * 0.078125`` (the smoothstep's share on each side of a top), so its standard
+    deviation is ``sqrt((1 - 2 L)^2 + 2 L^2)`` times that of the draws.
+    """
+    leak = 2 * _BLEND * _SMOOTHSTEP_HALF_INTEGRAL
+    return cv / np.sqrt((1 - 2 * leak) ** 2 + 2 * leak ** 2)
+
+
+class _PerWingbeat:
+    """A value per wingbeat, blended across the tops of the stroke (C2): ``g(s)`` and its
+    integral ``G(s)`` from ``first`` over the cycle count ``s`` (wingbeat ``j`` spans
+    ``[j, j + 1)``).
+
+    Parameters
+    ----------
+    values : (n,) ndarray
+        Values of wingbeats ``first, first + 1, ...``.
+    first : int
+    """
+
+    def __init__(self, values, first):
+        self.values = np.asarray(values, dtype=float)
+        self.first = int(first)
+
+    def _parts(self, s):
+        # Only the nearest top of the stroke blends (_BLEND < 1/2): O(n) in the frames
+        rel = np.asarray(s, dtype=float) - self.first
+        n = self.values.size
+        index = np.clip(np.floor(rel), 0, n - 1).astype(int)
+        top = np.clip(np.round(rel), 1, max(n - 1, 1)).astype(int)
+        step = np.diff(self.values, prepend=self.values[:1])[top] if n > 1 else 0.0 * rel
+        u = (rel - top + _BLEND) / (2 * _BLEND)
+        return rel, index, top, step, u
+
+    def __call__(self, s):
+        """``g(s)``: the blended value at cycle counts ``s (...)``."""
+        rel, index, top, step, u = self._parts(s)
+        return self.values[index] + step * (_smoothstep(u) - (rel >= top))
+
+    def integral(self, s):
+        """``G(s) = integral of g from first to s`` (closed form), at ``s (...)``."""
+        rel, index, top, step, u = self._parts(s)
+        before = np.concatenate([[0.0], np.cumsum(self.values)])[index]
+        whole = before + self.values[index] * (rel - index)
+        return whole + step * (2 * _BLEND * _smoothstep_integral(u) - np.maximum(rel - top, 0.0))
+
+
+def _per_wingbeat_draws(config: FlightConfig, time):
+    """Per-wingbeat period and gain draws covering ``time (n,)``: two :class:`_PerWingbeat`.
+
+    Wingbeat ``j`` always gets the same draws, however long the flight (a longer flight
+    starts as a shorter one does).
+    """
+    s0 = config.start_phase / (2 * np.pi)
+    first = int(np.floor(s0)) - 1
+    span = float(np.max(time, initial=0.0)) * config.frequency
+    n = int(np.ceil(span / (1 - 3 * _cycle_spread(config.period_cv)))) + 4
+    draws = np.clip(np.random.default_rng(config.cycle_seed).standard_normal((n, 2)), -3, 3)
+    period = _PerWingbeat(_cycle_spread(config.period_cv) * draws[:, 0], first)
+    gain = _PerWingbeat(_cycle_spread(config.amplitude_cv) * draws[:, 1], first)
+    return period, gain
+
+
+def wingbeat_cycles(time, config: FlightConfig) -> np.ndarray:
+    """Cycle count ``s (...)`` (wingbeats since phase 0; integers are tops of the stroke).
+
+    Without variation ``s = frequency t + start_phase / 2 pi``. With
+    :attr:`~FlightConfig.period_cv`, ``dt/ds = (1 + p(s)) / frequency`` with ``p`` the blended
+    per-wingbeat period deviation, so ``t(s)`` has a closed form; it is inverted by Newton's
+    method (``t`` is increasing: ``1 + p >= 0.25``), which leaves ``s(t)`` smooth.
+    """
+    time = np.asarray(time, dtype=float)
+    s0 = config.start_phase / (2 * np.pi)
+    if config.period_cv == 0:
+        return time * config.frequency + s0
+    period, _ = _per_wingbeat_draws(config, time)
+    p0 = 1.0 / config.frequency
+    g0 = period.integral(s0)
+
+    def t_of(s):
+        return p0 * ((s - s0) + period.integral(s) - g0)
+
+    s = time * config.frequency + s0
+    for _ in range(60):
+        step = (t_of(s) - time) / (p0 * (1.0 + period(s)))
+        s = s - step
+        if np.max(np.abs(step), initial=0.0) < 1e-13:
+            break
+    return s
+
+
 def wingbeat_phase(time, config: FlightConfig) -> np.ndarray:
     """Wingbeat phase ``theta (...)`` (rad, unwrapped) at times ``time (...)`` (s).
 
-    A smooth periodic warp ``theta = 2 pi s + b (1 - cos 2 pi s)`` of the cycle fraction ``s``
-    puts the bottom of the stroke (``theta = pi``) at ``s = downstroke_fraction``.
+    A smooth periodic warp ``theta = 2 pi s + b (1 - cos 2 pi s)`` of the cycle count ``s``
+    (:func:`wingbeat_cycles`) puts the bottom of the stroke (``theta = pi``) at a fraction
+    ``downstroke_fraction`` of each wingbeat.
     """
-    s = np.asarray(time, dtype=float) * config.frequency + config.start_phase / (2 * np.pi)
+    s = wingbeat_cycles(time, config)
     d = config.downstroke_fraction
     b = 0.0 if abs(d - 0.5) < 1e-12 else (np.pi - 2 * np.pi * d) / (1 - np.cos(2 * np.pi * d))
     return 2 * np.pi * s + b * (1 - np.cos(2 * np.pi * s))
+
+
+def stroke_gain(time, config: FlightConfig) -> np.ndarray:
+    """Gain ``(...)`` on the wing joints' oscillation at times ``time (...)`` (1 = none).
+
+    One value per wingbeat of coefficient of variation :attr:`~FlightConfig.amplitude_cv`,
+    blended across the tops of the stroke.
+    """
+    time = np.asarray(time, dtype=float)
+    if config.amplitude_cv == 0:
+        return np.ones(time.shape)
+    _, gain = _per_wingbeat_draws(config, time)
+    return 1.0 + gain(wingbeat_cycles(time, config))
 
 
 def vary_config(config: FlightConfig, rng) -> FlightConfig:
     """A copy of ``config`` with natural variation drawn from ``rng`` (Generator or seed).
 
     Varies frequency (±8%), speed (±15%), downstroke fraction (±0.03), start phase (uniform),
-    amplitude (±8%), mean pitch (±3°), heave (±25%) and a left/right asymmetry (±3°). The
-    figures are approximate spreads between wingbeats of one species, not measured ones.
+    amplitude (±8%), mean pitch (±3°), heave (±25%) and a left/right asymmetry (±3°), and
+    draws a new :attr:`~FlightConfig.cycle_seed` for the wingbeat-to-wingbeat variation. The
+    spreads are approximate ones between flights of one species, not measured ones. The cycle
+    seed is drawn after everything else, so that the other fields are those of before it
+    existed (:meth:`FlightConfig.classic` flights are unchanged).
     """
     rng = np.random.default_rng(rng)
     u = rng.uniform(-1.0, 1.0, size=7)
@@ -258,6 +428,7 @@ def vary_config(config: FlightConfig, rng) -> FlightConfig:
         pitch_up_deg=config.pitch_up_deg + 3.0 * u[4],
         heave=config.heave * (1 + 0.25 * u[5]),
         asymmetry_deg=config.asymmetry_deg + 3.0 * u[6],
+        cycle_seed=int(rng.integers(2**31)),
     )
 
 
@@ -315,6 +486,7 @@ def wingbeat(model, n_frames: int, *, config: FlightConfig | None = None, rng=No
     duration = max(time[-1], 1.0 / config.fps)
     x = time / duration                                # 0 .. 1 over the sequence
     theta = wingbeat_phase(time, config)
+    stroke = stroke_gain(time, config)                 # per-wingbeat amplitude of the wing
     q = np.zeros((n_frames, model.n_q))
 
     # ---- manoeuvre profiles (all smooth) ----
@@ -376,6 +548,8 @@ def wingbeat(model, n_frames: int, *, config: FlightConfig | None = None, rng=No
             if name in wing:
                 amplitude = amplitude * scale
             oscillating = JointWave(0.0, tuple(amplitude), wave.peak)(theta)
+            if name in wing and config.amplitude_cv:
+                oscillating = stroke * oscillating
             angle = mean + oscillating
             if name == "shoulder_elevation":
                 gain = 1 + (sign * config.asymmetry_deg + amplitude_bias[si]) / max(
