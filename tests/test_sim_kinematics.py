@@ -3,6 +3,7 @@ wingbeat-to-wingbeat variation and the classic (pre-issue-11) flights."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -116,10 +117,7 @@ def test_wingbeat_amplitudes_vary_with_the_documented_cv():
     assert np.mean(mean_gain) == pytest.approx(1.0, abs=0.01)
     # the wing joints' stroke follows the gain; the legs' does not
     flight = wingbeat(MODEL, 1000, config=config)
-    classic = wingbeat(MODEL, 1000, config=FlightConfig.classic(frequency=config.frequency,
-                                                                 period_cv=0.05,
-                                                                 cycle_seed=5,
-                                                                 joint_waves=config.joint_waves))
+    classic = wingbeat(MODEL, 1000, config=replace(config, amplitude_cv=0.0))
     for joint, varies in (("elbow_flexion", True), ("knee_flexion", False)):
         ratio = _angle(flight, f"left_{joint}") - dict(config.joint_waves)[joint].mean
         base = _angle(classic, f"left_{joint}") - dict(config.joint_waves)[joint].mean

@@ -146,9 +146,27 @@ CLASSIC_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = (
 
 
 
-# Default wing and leg motion of one side (degrees), CLASSIC_JOINT_WAVES brought closer to the
-# real C. brachyotis flights of benchmarks/sim_realism.py (see the README, "Simulator realism").
-DEFAULT_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = CLASSIC_JOINT_WAVES
+# Default wing and leg motion of one side (degrees): CLASSIC_JOINT_WAVES with the shoulder,
+# elbow and wrist fitted to four real C. brachyotis flights (`python benchmarks/sim_realism.py
+# --fit`: least squares on the ranges, means and lags of the humerus, wrist and wingtip
+# elevations and of the elbow, wrist and hand angles, measured from 3D markers; README,
+# "Simulator realism"). Against the classic table the humerus swings half as far (the real
+# humerus-marker elevation spans 43 degrees, the classic one 92) with more pronation, so that
+# the wrist still spans the real 75 degrees; the elbow and wrist are 40 degrees more flexed on
+# average (real elbow angle 83 degrees, classic 124) and the elbow extends earlier (lag 0.16
+# wingbeat behind the humerus, classic 0.25). The digits' table was left as it was: bat52's
+# hand is 1.6 times the real one's relative to the forearm, so fitting the digits to the
+# wingtip would bend them to make up for the model's proportions.
+_ELBOW_FOLD = 4.19           # phase of maximum elbow flexion (classic: _FOLD = 4.71)
+_WRIST_FOLD = 5.00           # phase of maximum wrist flexion (classic: _FOLD + _LAG = 5.03)
+DEFAULT_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = tuple(
+    (name, {"shoulder_elevation": JointWave(29.0, (24.0, 2.4), (0.0, 0.0)),
+            "shoulder_protraction": JointWave(-4.0, (24.5,), (1.96,)),
+            "shoulder_pronation": JointWave(-5.0, (30.0,), (3.32,)),
+            "elbow_flexion": JointWave(66.0, (24.0,), (_ELBOW_FOLD,)),
+            "wrist_flexion": JointWave(63.0, (30.0, 4.0), (_WRIST_FOLD, _WRIST_FOLD / 2)),
+            }.get(name, wave))
+    for name, wave in CLASSIC_JOINT_WAVES)
 
 @dataclass(frozen=True)
 class FlightConfig:
@@ -159,9 +177,12 @@ class FlightConfig:
     fps : float
         Frame rate, frames per second.
     frequency : float
-        Wingbeat frequency, Hz (default 10 Hz: 100 frames per wingbeat at 1000 fps).
+        Mean wingbeat frequency, Hz (default 9 Hz: 111 frames per wingbeat at 1000 fps, as in
+        the real flights of ``brown_bat_3d`` if those were filmed at 1000 fps; classic 10 Hz).
     downstroke_fraction : float
-        Fraction of the cycle spent in the downstroke (0.35–0.65).
+        Fraction of the cycle spent in the downstroke of the shoulder elevation (0.35–0.65;
+        default 0.51, which puts the wrist's lowest point at 0.56 of the wingbeat as in the
+        real flights; classic 0.55).
     start_phase : float
         Wingbeat phase at frame 0, radians (0 = top of the stroke).
     speed : float
@@ -204,8 +225,8 @@ class FlightConfig:
     """
 
     fps: float = 1000.0
-    frequency: float = 10.0
-    downstroke_fraction: float = 0.55
+    frequency: float = 9.0
+    downstroke_fraction: float = 0.51
     start_phase: float = 0.0
     speed: float = 3.0
     center: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -253,7 +274,7 @@ class FlightConfig:
         With :func:`vary_config` (any seed) it gives the very poses it gave then, e.g. the
         bundled ``data_samples/sample_flight`` (seed 7). ``changes`` override fields.
         """
-        old = dict(frequency=10.0, period_cv=0.0, amplitude_cv=0.0,
+        old = dict(frequency=10.0, downstroke_fraction=0.55, period_cv=0.0, amplitude_cv=0.0,
                    joint_waves=CLASSIC_JOINT_WAVES)
         return cls(**{**old, **changes})
 
@@ -474,7 +495,7 @@ def wingbeat(model, n_frames: int, *, config: FlightConfig | None = None, rng=No
     >>> from batbench.model import load
     >>> flight = wingbeat(load("bat52"), 200)
     >>> flight.q.shape, round(1 / flight.config.frequency * flight.config.fps)
-    ((200, 53), 100)
+    ((200, 53), 111)
     """
     config = FlightConfig() if config is None else config
     if rng is not None:
