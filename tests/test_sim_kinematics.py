@@ -47,10 +47,10 @@ def test_flapping_frequency_and_amplitude():
     freq = np.fft.rfftfreq(elev.size, 1 / flight.config.fps)
     assert freq[np.argmax(spectrum)] == pytest.approx(flight.config.frequency, abs=0.5)
     # half the peak-to-peak is the table's first two harmonics, give or take the per-wingbeat
-    # gain (amplitude_cv 0.08: within +-3 sd of the draws)
+    # gain (amplitude_cv 0.10: the draws are clipped at 3 sd, a gain of at most 1.33)
     a1, a2 = dict(DEFAULT_JOINT_WAVES)["shoulder_elevation"].amplitude
     amplitude = 0.5 * (elev.max() - elev.min())
-    assert (a1 + a2) * 0.9 <= amplitude <= (a1 + a2) * 1.25
+    assert (a1 + a2) * 0.9 <= amplitude <= (a1 + a2) * 1.33
 
 
 def test_classic_flights_are_exact_sinusoids():

@@ -212,12 +212,17 @@ class FlightConfig:
         Sizes of the manoeuvres, degrees.
     period_cv : float
         Coefficient of variation of the wingbeat period from one wingbeat to the next (0 =
-        every wingbeat lasts ``1 / frequency``). Default 0.05, the mean over four real flights
-        of *C. brachyotis* (0.05-0.06 within a flight; ``benchmarks/sim_realism.py``).
+        every wingbeat lasts ``1 / frequency``). Default 0.05: in four real flights of
+        *C. brachyotis* the periods between tops of the stroke vary by 0.03-0.08 (mean 0.066,
+        3-4 periods a flight, ``benchmarks/sim_realism.py``), and simulated flights with 0.05
+        measure 0.067 the same way (locating a top costs a frame or two).
     amplitude_cv : float
         Coefficient of variation, from one wingbeat to the next, of a gain on the oscillation
-        of the wing joints (shoulder, elbow, wrist), the same on both sides. Default 0.08: the
-        wrist elevation range of the real flights varies by 0.02-0.15 (mean 0.08).
+        of the wing joints (shoulder, elbow, wrist), the same on both sides. Default 0.10: the
+        range of the hand's (d5 mcp's) elevation varies from wingbeat to wingbeat by 0.07-0.16
+        (mean 0.11) in three real flights of three to four wingbeats; measured the same way,
+        simulated flights with 0.10 vary by about 0.08 (a range straddles the gains of two
+        wingbeats).
     cycle_seed : int
         Seed of the per-wingbeat draws (:func:`vary_config` draws a new one).
     joint_waves : tuple of (str, JointWave)
@@ -242,7 +247,7 @@ class FlightConfig:
     turn_deg: float = 40.0
     pitch_up_manoeuvre_deg: float = 30.0
     period_cv: float = 0.05
-    amplitude_cv: float = 0.08
+    amplitude_cv: float = 0.10
     cycle_seed: int = 0
     joint_waves: tuple[tuple[str, JointWave], ...] = field(default=DEFAULT_JOINT_WAVES,
                                                            repr=False)
