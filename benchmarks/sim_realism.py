@@ -486,10 +486,20 @@ def _fit_waves(x):
     return tuple((n, new.get(n, w)) for n, w in CLASSIC_JOINT_WAVES), float(x[-1])
 
 
-def fit_joint_waves(real_results, *, n_frames=450, rounds=2):
+def fit_joint_waves(real_results, *, start="default", n_frames=450, rounds=2):
     """Least squares of :data:`FIT_TARGETS` (each over its scale) between a flight without
-    variation at 9 Hz and the mean of the real flights, from the classic table; alternating
-    Levenberg-Marquardt and Nelder-Mead (the lags make the cost piecewise smooth).
+    variation at 9 Hz and the mean of the real flights, from the shipped table (``start=
+    "default"``) or the classic one (``"classic"``); alternating trust-region least squares and
+    Nelder-Mead (the lags make the cost piecewise smooth).
+
+    The optimum is not unique: the shoulder's three angles trade against each other along a
+    flat valley. The shipped table is one fit (from the classic table, the d3 joints' means
+    free at first, then fixed at their classic values; rounded; cost about 12). Run again, the
+    fit goes elsewhere in the valley: from the classic table to 51 degrees of protraction
+    amplitude, from the shipped one to 63 degrees of pronation amplitude (cost about 8, the
+    wingtip's lag nearer the real one), which the per-wingbeat gain would push past the
+    joint's 80-degree limit. The fit knows nothing of that margin, so read its output as a
+    direction, not a table to paste.
 
     Returns
     -------
@@ -523,8 +533,17 @@ def fit_joint_waves(real_results, *, n_frames=450, rounds=2):
         return np.nan_to_num((np.array([_get(m, p) for p, _ in FIT_TARGETS]) - target)
                              / scale, nan=50.0)
 
-    x = np.array([8.0, 50.0, 5.0, 18.0, np.pi, 5.0, 18.0, 0.5 * np.pi, 22.0, 22.0,
-                  1.5 * np.pi, 28.0, 28.0, 1.6 * np.pi, 0.55])          # the classic table
+    if start == "classic":
+        x = np.array([8.0, 50.0, 5.0, 18.0, np.pi, 5.0, 18.0, 0.5 * np.pi, 22.0, 22.0,
+                      1.5 * np.pi, 28.0, 28.0, 1.6 * np.pi, 0.55])
+    else:                                               # the shipped table
+        from batbench.sim.kinematics import DEFAULT_JOINT_WAVES
+
+        w = dict(DEFAULT_JOINT_WAVES)
+        x = [w["shoulder_elevation"].mean, w["shoulder_elevation"].amplitude[0]]
+        for name in FIT_JOINTS[1:]:
+            x += [w[name].mean, w[name].amplitude[0], w[name].peak[0]]
+        x = np.array(x + [FlightConfig().downstroke_fraction])
     x = least_squares(residuals, x, diff_step=1e-2, max_nfev=300).x
     for _ in range(rounds):
         x = minimize(lambda v: 0.5 * np.sum(residuals(v) ** 2), x, method="Nelder-Mead",
@@ -550,10 +569,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--json", action="store_true", help="print one JSON line at the end")
     parser.add_argument("--figure", default=str(FIGURE))
     parser.add_argument("--no-figure", action="store_true")
-    parser.add_argument("--fit", action="store_true",
-                        help="fit the shoulder, elbow and wrist waves to the real flights and "
-                             "print the table (minutes; how kinematics.DEFAULT_JOINT_WAVES "
-                             "was chosen)")
+    parser.add_argument("--fit", choices=("default", "classic"), nargs="?", const="default",
+                        help="fit the shoulder, elbow and wrist waves to the real flights, "
+                             "starting from the shipped (default) or the classic table, and "
+                             "print them (minutes; how kinematics.DEFAULT_JOINT_WAVES was "
+                             "chosen)")
     args = parser.parse_args(argv)
     if not Path(args.real).is_dir():
         print(f"real data not found: {args.real} is absent (it sits beside the repository)",
@@ -576,7 +596,7 @@ def main(argv=None) -> dict:
         figure(groups, model_prop, args.figure)
         print(f"figure: {args.figure}")
     if args.fit:
-        waves, down, residual = fit_joint_waves(groups["real"])
+        waves, down, residual = fit_joint_waves(groups["real"], start=args.fit)
         print(f"fitted downstroke_fraction {down:.3f}")
         for name, w in waves:
             if name in FIT_JOINTS:

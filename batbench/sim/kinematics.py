@@ -148,9 +148,10 @@ CLASSIC_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = (
 
 # Default wing and leg motion of one side (degrees): CLASSIC_JOINT_WAVES with the shoulder,
 # elbow and wrist fitted to four real C. brachyotis flights (`python benchmarks/sim_realism.py
-# --fit`: least squares on the ranges, means and lags of the humerus, wrist and wingtip
-# elevations and of the elbow, wrist and hand angles, measured from 3D markers; README,
-# "Simulator realism"). Against the classic table the humerus swings half as far (the real
+# --fit classic`: least squares on the ranges, means and lags of the humerus, wrist and
+# wingtip elevations and of the elbow, wrist and hand angles, measured from 3D markers;
+# README, "Simulator realism"; the optimum is a flat valley and this is one point of it,
+# rounded). Against the classic table the humerus swings half as far (the real
 # humerus-marker elevation spans 43 degrees, the classic one 92) with more pronation, so that
 # the wrist still spans the real 75 degrees; the elbow and wrist are 40 degrees more flexed on
 # average (real elbow angle 83 degrees, classic 124) and the elbow extends earlier (lag 0.16
