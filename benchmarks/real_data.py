@@ -375,7 +375,7 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
     path = Path(realdata) / "brown_bat_3d" / f"BatData_Riskin_Cynopterus_{flight:02d}.csv"
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    table = read_marker_table(_empty_cells_as_nan(path, workdir), units="cm",
+    table = read_marker_table(path, units="cm",
                               axes=BROWN_TO_BATBENCH_AXES)
     names = [n for n in BROWN_MAP if n in table.names]
     reference = np.stack([table[n] for n in names], axis=1)
@@ -486,23 +486,6 @@ def control_flight(seed, *, frames=None, smooth=True, track_args=(), workdir, ti
         reference, {n: n for n in names}, np.random.default_rng([seed, 2, 0]),
         smooth=smooth, track_args=track_args, workdir=workdir, timeout=timeout))
     return result
-
-
-def _empty_cells_as_nan(path, workdir):
-    """``path``, or a copy in ``workdir`` whose empty cells read ``NaN``.
-
-    Flight 02 ends in ten rows whose cells are empty except for two trunk markers, and
-    :func:`batbench.io.read_marker_table` refuses an empty cell (it takes ``NaN`` only). An
-    empty cell there means "not reconstructed", as NaN does elsewhere in the file.
-    """
-    lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
-    if not any(c.strip() == "" for ln in lines[1:] if ln.strip() for c in ln.split(",")):
-        return path
-    fixed = [lines[0]] + [",".join(c if c.strip() else "NaN" for c in ln.split(","))
-                          for ln in lines[1:] if ln.strip()]
-    copy = Path(workdir) / Path(path).name
-    copy.write_text("\n".join(fixed) + "\n")
-    return copy
 
 
 def _bone_rows(lengths, distances, model):

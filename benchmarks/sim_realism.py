@@ -60,8 +60,9 @@ REAL_FPS = 1000.0                       # an inference, see the module docstring
 #: DOWNstroke and the downstroke takes 0.41-0.46 of the wingbeat. With y up all four turn
 #: into what bats are known to do: wings folded in the upstroke, downstroke longer than the
 #: upstroke (Riskin et al. 2008; Hubel et al. 2010). With y up and x forward, z points to the
-#: bat's right, so the file frame is left-handed (or the wing mirrored); the right wing stays
-#: at -Y in batbench's world by mirroring world Z only (``real_flights(y_up=True)``).
+#: bat's right, so the file frame is left-handed (or the wing mirrored);
+#: ``BROWN_TO_BATBENCH_AXES`` is the reflection that keeps the right wing at -Y with z up, and
+#: ``real_flights(y_up=False)`` shows the README's reading for comparison.
 Y_UP_EVIDENCE = "see the comment above"
 
 # Our names for the markers measured -> the Brown files' names (right side) and bat52's.
@@ -112,11 +113,11 @@ def real_flights(folder=REAL, *, y_up: bool = True) -> list[Flight3D]:
     """The four real flights (``BatData_Willis_*``: the same frames as ``BatData_Riskin_*``
     with more markers; the knee from the Riskin file where that reads and has it).
 
-    ``y_up=True`` (default) mirrors the world z of :data:`batbench.io.BROWN_TO_BATBENCH_AXES`
-    (file y taken as UP, not down; see :data:`Y_UP_EVIDENCE`). Distances and the angles
-    between markers do not change; elevations change sign.
+    ``y_up=True`` (default) reads them with :data:`batbench.io.BROWN_TO_BATBENCH_AXES` (file
+    y taken as UP; see :data:`Y_UP_EVIDENCE`); ``y_up=False`` mirrors world z, as the data's
+    README would have it. Distances and the angles between markers do not change; elevations
+    change sign.
     """
-    from batbench.errors import FormatError
     from batbench.io import BROWN_TO_BATBENCH_AXES, read_marker_table
 
     folder = Path(folder)
@@ -124,16 +125,13 @@ def real_flights(folder=REAL, *, y_up: bool = True) -> list[Flight3D]:
     for k in range(1, 5):
         table = read_marker_table(folder / f"BatData_Willis_Cynopterus_0{k}.csv", units="cm",
                                   axes=BROWN_TO_BATBENCH_AXES)
-        flip = np.array([1.0, 1.0, -1.0]) if y_up else np.ones(3)
+        flip = np.ones(3) if y_up else np.array([1.0, 1.0, -1.0])
         xyz = {ours: table[theirs] * flip for ours, theirs in REAL_NAMES.items()
                if theirs in table.names}
         if "knee" not in xyz:
-            try:
-                riskin = read_marker_table(folder / f"BatData_Riskin_Cynopterus_0{k}.csv",
-                                           units="cm", axes=BROWN_TO_BATBENCH_AXES)
-            except FormatError:          # Riskin_02 has empty trailing cells the reader refuses
-                riskin = None
-            if riskin is not None and "kneeR" in riskin.names \
+            riskin = read_marker_table(folder / f"BatData_Riskin_Cynopterus_0{k}.csv",
+                                       units="cm", axes=BROWN_TO_BATBENCH_AXES)
+            if "kneeR" in riskin.names \
                     and riskin.xyz.shape[0] == table.xyz.shape[0]:
                 xyz["knee"] = riskin["kneeR"] * flip
         flights.append(Flight3D(f"real {k:02d}", REAL_FPS, xyz))
