@@ -64,6 +64,11 @@ class _Correction:
     snapped: bool
 
 
+#: 2D points that are data (a points file, a simulation), as opposed to a user's clicks: the
+#: noise estimated from the recording applies to them
+_DATA_SOURCES = (Source.IMPORTED, Source.SIMULATED)
+
+
 @functools.lru_cache(maxsize=256)
 def _chi2_quantile(probability: float, dof: int) -> float:
     """``stats.chi2.ppf`` (40 us a call), remembered: the tracker asks for few distinct ones."""
@@ -213,10 +218,15 @@ class Tracker:
         self._index = None          # frame index of the latest posterior
         self._init_index = None
         self._restarts: list[int] = []     # frame positions re-initialised after divergence
+        self._restart_attempts: list[int] = []
         self._stage = "new"
         self._pending = None        # measurements of the frame being processed
         self.smoothed: xr.Dataset | None = None
         self._blas_depth = 0
+        if self.config.noise_from_data and (self.personalisation is not None or
+                                            animal is not None):
+            # the animal is known: what the filter still misses is the noise; learn it too
+            self.calibrate_noise()
 
     def _use_animal(self, animal):
         """The animal filmed: a Personalisation, a personalised model or an animal TOML."""
@@ -257,7 +267,7 @@ class Tracker:
         if self.config.noise_from_data:
             # imported observations take their camera's estimated noise (clicks keep theirs)
             cam = np.where(np.isfinite(p.camera_sigma_px), p.camera_sigma_px, np.nan)
-            imported = source == Source.IMPORTED
+            imported = np.isin(source, _DATA_SOURCES)
             sigma[imported] = np.broadcast_to(cam[None, :, None], sigma.shape)[imported]
             self.messages.append("2D noise per camera from the recording: " + ", ".join(
                 f"{n} {s:.2f} px" for n, s in zip(self.rig.names, cam, strict=True)))
@@ -486,7 +496,7 @@ class Tracker:
         posterior = self._state_from_fit(fit)
         self._clear_after(index - 1)
         self._index = self._init_index = index
-        self._restarts = []
+        self._restarts, self._restart_attempts = [], []
         self._posteriors[index] = posterior
         a = self._arrays
         a["observed_uv"][index] = uv
@@ -543,6 +553,13 @@ class Tracker:
                                    allow_unobserved=True, available=self._available,
                                    inconsistent="drop")
         except InitializationError:
+            return False
+        # restart only when the frame's own fit explains it far better than the filter does;
+        # otherwise the filter has not lost the animal (the noise is off) and keeps its memory
+        used = np.isfinite(uv).all(-1)
+        filtered_rms = np.sqrt(np.nanmean(
+            (self._arrays["reprojection_error"][i][used] / sig[used]) ** 2) / 2)
+        if not fit.rms_whitened < 0.5 * filtered_rms:
             return False
         post = self._state_from_fit(fit)
         self._posteriors[i] = post
@@ -753,8 +770,9 @@ class Tracker:
         self._stage = "updated"
         k = self.config.restart_after
         if k and i - k >= self._init_index and a["diverged"][i - k + 1:i + 1].all() and \
-                not any(r > i - k for r in self._restarts):
-            self._restart(i)
+                not any(r > i - k for r in self._restarts + self._restart_attempts):
+            if not self._restart(i):
+                self._restart_attempts.append(i)
         return result
 
     def step(self):
@@ -786,6 +804,56 @@ class Tracker:
             tqdm.write(f"{len(new)} frame(s) failed the innovation gate: "
                        + "; ".join(new[:5]) + (" ..." if len(new) > 5 else ""))
         return self.ds
+
+    def calibrate_noise(self, n_frames=80, *, iterations=2):
+        """Match each camera's 2D noise to the filter's own innovations (covariance matching).
+
+        The bundle adjustment's residuals understate the noise the filter meets: each of its
+        frames fits the pose freely, and so soaks up part of a calibration's error and of the
+        skin's sliding, which the filter, held by its dynamics, cannot. So the first
+        ``n_frames`` are tracked, each camera's noise is set from the innovations of the
+        points used, ``E[|z - h|²] = tr(P_pred) + 2 sigma²`` (the largest 2% left out), and the
+        tracker is reset to before ``initialize()``; ``iterations`` times. Only the data's
+        points (imported or simulated) change; clicks and corrections keep their sigma.
+
+        Returns
+        -------
+        (n_camera,) ndarray
+            The noise per camera, pixels.
+        """
+        if self._stage != "new":
+            raise TrackerStateError("calibrate_noise() is for a tracker not yet initialised")
+        _, _, sigma_obs, source = self._obs
+        imported = np.isin(source, _DATA_SOURCES)
+        n_messages = len(self.messages)
+        C = len(self.rig)
+        result = np.full(C, np.nan)
+        for _ in range(iterations):
+            self.initialize()
+            end = min(self._init_index + n_frames, self.n_frames)
+            self.run(stop=None if end == self.n_frames else int(self._obs[0][end]),
+                     progress=False)
+            a = self._arrays
+            rows = slice(self._init_index + 1, end)
+            d = a["observed_uv"][rows] - a["predicted_uv"][rows]                # (F, C, M, 2)
+            used = np.isfinite(d).all(-1) & np.isin(a["observed_source"][rows], _DATA_SOURCES)
+            excess = (d**2).sum(-1) - np.trace(a["predicted_uv_cov"][rows], axis1=-2, axis2=-1)
+            for c in range(C):
+                e = excess[:, c][used[:, c]]
+                if e.size < 20:
+                    continue
+                e = np.sort(e)[: int(np.ceil(0.98 * e.size))]
+                result[c] = np.sqrt(max(e.mean() / 2, self.config.marker_sigma_px**2 / 4))
+            self._clear_after(-1)
+            self._index = self._init_index = None
+            self._stage = "new"
+            for c in np.flatnonzero(np.isfinite(result)):
+                cam = imported[:, c]
+                sigma_obs[:, c][cam] = result[c]
+        del self.messages[n_messages:]
+        self.messages.append("2D noise per camera from the filter's innovations: " + ", ".join(
+            f"{n} {s:.2f} px" for n, s in zip(self.rig.names, result, strict=True)))
+        return result
 
     @contextlib.contextmanager
     def _blas_limits(self):
@@ -879,6 +947,7 @@ class Tracker:
         for k in [k for k in self._records if k >= i]:
             del self._records[k]
         self._restarts = [r for r in self._restarts if r <= i]
+        self._restart_attempts = [r for r in self._restart_attempts if r <= i]
         a = self._arrays
         for arr in a.values():
             if arr.dtype.kind == "f":
