@@ -387,6 +387,8 @@ class Tracker:
 
     def _initialize(self, frame, clicks, sigma, q_guess):
         uv, sig, index = self._resolve_clicks(frame, clicks, sigma)
+        if clicks is None or clicks is not getattr(self, "_init_clicks", (None, None))[1]:
+            self._given_clicks = (index, uv.copy(), sig.copy())   # before corrections: undo()
         for c in self._corrections:        # corrections made at the initial frame
             if c.frame == index:
                 uv[c.camera, c.marker], sig[c.camera, c.marker] = c.uv, c.sigma
@@ -659,7 +661,7 @@ class Tracker:
             self._blas_depth -= 1
 
     # ------------------------------------------------------------------ corrections, rewind
-    def correct(self, camera, marker, uv, sigma=None, *, snap=True):
+    def correct(self, camera, marker, uv, sigma=None, *, snap=True, frame=None):
         """A user's correction of one marker in one camera at the current frame (§3.6).
 
         The correction is recorded (and saved with the track), replaces that marker's
@@ -676,7 +678,11 @@ class Tracker:
             Pixels; default ``config.correction_sigma_px``.
         snap : bool
             Move the click to the nearest image corner (image mode only).
+        frame : int, optional
+            Frame number to correct instead of the current one: see :meth:`correct_at`.
         """
+        if frame is not None:
+            return self.correct_at(frame, camera, marker, uv, sigma, snap=snap)
         if self._stage == "new":
             raise TrackerStateError("initialize() before correcting")
         c = camera if isinstance(camera, int | np.integer) else self.rig.index(camera)
@@ -852,3 +858,203 @@ class Tracker:
         if smoothed and self.smoothed is None:
             raise TrackerStateError("smooth() before saving the smoothed track")
         return save_track(self.smoothed if smoothed else self.ds, path)
+
+    # ------------------------------------------------------------------ the engine of interaction
+    # Added for the notebook workbench (issue 12): constructors, a cancellable run, corrections
+    # of any frame with undo, close(). They only call the stepwise methods above, in the order
+    # run() and correct() do, so the numbers are those of the plain API bit for bit.
+    @classmethod
+    def from_sequence(cls, sequence, *, model=None, config: TrackerConfig | None = None,
+                      mode=None, evidence=None) -> Tracker:
+        """A tracker of a sequence folder (a path) or an opened :class:`Sequence`.
+
+        Parameters
+        ----------
+        sequence : str, Path or Sequence
+        model : str or ArticulatedModel, optional
+            Default: the sequence's ``model`` entry.
+        mode : {"markers", "images", "auto"}, optional
+            ``"auto"``: images when the sequence has frames, else markers. Default markers.
+        """
+        if not hasattr(sequence, "rig"):
+            from batbench.io import open_sequence
+
+            sequence = open_sequence(sequence)
+        if mode == "auto":
+            mode = "images" if getattr(sequence, "has_frames", False) else "markers"
+        return cls(sequence, model=model or getattr(sequence, "model", "bat52"), config=config,
+                   mode=mode, evidence=evidence)
+
+    @classmethod
+    def from_observations(cls, observations, rig, *, fps=None, model="bat52",
+                          config: TrackerConfig | None = None, title=None) -> Tracker:
+        """A marker-mode tracker of an Observations Dataset without images.
+
+        Parameters
+        ----------
+        observations : xarray.Dataset
+            ``uv(frame, camera, marker, uv_axis)`` px (and optional ``sigma``, ``source``).
+        rig : CameraRig
+            Cameras in the observations' camera order.
+        fps : float, optional
+            Default: the observations' ``fps`` attribute.
+        """
+        fps = observations.attrs.get("fps") if fps is None else fps
+        if fps is None:
+            raise InputError("from_observations needs fps= (the observations have no 'fps' "
+                             "attribute)")
+        return cls(None, model=model, config=config, rig=rig, observations=observations,
+                   fps=fps, title=title)
+
+    def iter_run(self, stop=None):
+        """Track like :meth:`run`, one frame per iteration; stop iterating to cancel.
+
+        Yields
+        ------
+        int
+            The frame number just tracked. Closing the generator (``break``) leaves the tracker
+            at that frame, consistent; tracking can go on later from there.
+        """
+        if self._stage == "new":
+            self.initialize()
+        if self._stage in ("predicted", "measured"):
+            if self._stage == "predicted":
+                self.measure()
+            self.update()
+            yield self.frame
+        last = self.n_frames if stop is None else self._frame_index(stop)
+        for _ in range(self._index + 1, last):
+            self.step()
+            yield self.frame
+
+    def correct_at(self, frame, camera, marker, uv, sigma=None, *, snap=True):
+        """A correction of any frame: the current, an earlier tracked one, or a later one.
+
+        An earlier frame is re-run from the posterior before it (:meth:`rewind`): the tracker
+        then stands at ``frame`` and the later frames are NaN until tracked again (the
+        correction stays). A later frame, not tracked yet, only records the correction: it is
+        used when tracking gets there. A correction at the initial frame re-fits the clicks.
+
+        Returns
+        -------
+        UpdateResult, InitialFit or None
+            As :meth:`correct`; None for a frame not tracked yet.
+        """
+        if self._stage == "new":
+            raise TrackerStateError("initialize() before correcting")
+        i = self._frame_index(frame)
+        current = self._index + 1 if self._stage in ("predicted", "measured") else self._index
+        if i == current:
+            return self.correct(camera, marker, uv, sigma, snap=snap)
+        if i > current:
+            c = camera if isinstance(camera, int | np.integer) else self.rig.index(camera)
+            m = marker if isinstance(marker, int | np.integer) else self._marker_index(marker)
+            uv = np.asarray(uv, dtype=float)
+            cam = self.rig[int(c)]
+            if uv.shape != (2,) or not np.isfinite(uv).all() or not cam.in_image(uv[None])[0]:
+                raise InputError(f"correction of {self.model.marker_names[m]!r} in camera "
+                                 f"{cam.name!r}: {uv} is not a point inside the "
+                                 f"{cam.size[0]}x{cam.size[1]} image")
+            sigma = self.config.correction_sigma_px if sigma is None else float(sigma)
+            uv, snapped = self.evidence.snap(self, int(c), uv, i) if snap else (uv, False)
+            self._corrections.append(_Correction(i, int(c), int(m), tuple(uv), sigma, snapped))
+            return None
+        if i == self._init_index:
+            self.rewind(frame)
+            return self.correct(camera, marker, uv, sigma, snap=snap)
+        if i < self._init_index:
+            raise TrackerStateError(f"frame {frame} is before the initial frame "
+                                    f"{self._obs[0][self._init_index]}")
+        self.rewind(int(self._obs[0][i - 1]))
+        with self._blas_limits():
+            self.predict()
+            return self.correct(camera, marker, uv, sigma, snap=snap)
+
+    @property
+    def stage(self) -> str:
+        """Where the stepwise cycle stands: "new", "predicted", "measured" or "updated"."""
+        return self._stage
+
+    @property
+    def initial_frame(self) -> int | None:
+        """Frame number of the initialisation (None before it)."""
+        return None if self._init_index is None else int(self._obs[0][self._init_index])
+
+    @property
+    def corrections(self) -> tuple:
+        """The corrections made so far, oldest first: frame number, camera, marker, uv, sigma,
+        snapped (as saved in the track's ``correction_*`` variables)."""
+        return tuple((int(self._obs[0][c.frame]), self.rig.names[c.camera],
+                      self.model.marker_names[c.marker], c.uv, c.sigma, c.snapped)
+                     for c in self._corrections)
+
+    def undo(self):
+        """Take back the latest correction and re-run its frame without it.
+
+        Returns
+        -------
+        tuple
+            The correction removed (as in :attr:`corrections`).
+
+        Raises
+        ------
+        TrackerStateError
+            When there is no correction to undo.
+        """
+        if not self._corrections:
+            raise TrackerStateError("there is no correction to undo")
+        removed = self.corrections[-1]
+        c = self._corrections.pop()
+        current = self._index + 1 if self._stage in ("predicted", "measured") else self._index
+        with self._blas_limits():
+            if c.frame == self._init_index:
+                # the fit's clicks hold the corrections of that frame: start again from the
+                # clicks as given to initialize(); the remaining corrections apply on top
+                index, clicks, sig = self._given_clicks
+                self.initialize(frame=int(self._obs[0][index]), clicks=clicks.copy(),
+                                sigma=sig.copy())
+            elif c.frame <= current and c.frame in self._posteriors:
+                self.rewind(int(self._obs[0][c.frame - 1]))
+                self.step()
+        return removed
+
+    def record_clicks(self, frame, uv, sigma) -> None:
+        """Keep the clicks entered so far (before or after the fit) in :attr:`ds`.
+
+        They are written as ``click_uv(camera, marker, uv_axis)`` and ``click_sigma(camera,
+        marker)`` with the attribute ``click_frame`` (the observations file's names), so they
+        are saved with the track. Nothing is fitted: :meth:`initialize` does that.
+
+        Parameters
+        ----------
+        frame : int
+            Frame number clicked.
+        uv : (n_camera, n_marker, 2) array_like
+            OpenCV pixels in model marker order, NaN = not clicked.
+        sigma : (n_camera, n_marker) array_like
+            Pixels.
+        """
+        C, M = len(self.rig), self.model.n_marker
+        uv = np.asarray(uv, dtype=float)
+        sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (C, M))
+        if uv.shape != (C, M, 2):
+            raise InputError(f"clicks must be (n_camera={C}, n_marker={M}, 2); got {uv.shape}")
+        self._frame_index(frame)
+        for name in ("click_uv", "click_sigma"):
+            dims, units, long_name = schema.VARIABLES[name]
+            value = uv if name == "click_uv" else np.where(np.isfinite(uv[..., 0]), sigma,
+                                                           np.nan)
+            self._ds[name] = (dims, value.copy(), {"units": units, "long_name": long_name})
+        self._ds.attrs["click_frame"] = int(frame)
+
+    def close(self) -> None:
+        """Stop the evidence's image reader thread (it restarts on demand)."""
+        closer = getattr(self.evidence, "close", None)
+        if closer is not None:
+            closer()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
