@@ -16,24 +16,37 @@ by Jupyter, saved with ``fig.savefig``). For interactive figures pass ``fig=plt.
 :func:`plot_accuracy`             per-joint RMS error against truth and σ calibration
 :func:`plot_nis`                  NIS per frame against its chi-square band
 ================================  ==============================================================
+
+Updatable artists, for interactive views (the workbench): :class:`CameraOverlay` (one camera
+view's layers), :class:`AngleTraces` (traces, bands, cursor) and :class:`Skeleton3D` keep their
+artists and change their data for a new frame instead of drawing a new figure.
 """
 
-from batbench.viz.angles import DEFAULT_ANGLES, plot_joint_angles
+from batbench.viz.angles import DEFAULT_ANGLES, AngleTraces, plot_joint_angles
 from batbench.viz.diagnostics import angle_errors, coverage, plot_accuracy, plot_nis
-from batbench.viz.overlay import ellipse_polygons, plot_frame_overlay
+from batbench.viz.overlay import (
+    CameraOverlay,
+    ellipse_polygons,
+    marker_links,
+    plot_frame_overlay,
+)
 from batbench.viz.skeleton3d import (
     RenderError,
+    Skeleton3D,
     plot_skeleton_3d,
     plot_skeleton_view,
     render_skeleton_pyvista,
 )
 
 __all__ = [
+    "AngleTraces",
+    "CameraOverlay",
     "DEFAULT_ANGLES",
     "RenderError",
     "angle_errors",
     "coverage",
     "ellipse_polygons",
+    "marker_links",
     "plot_accuracy",
     "plot_frame_overlay",
     "plot_joint_angles",
@@ -41,4 +54,5 @@ __all__ = [
     "plot_skeleton_3d",
     "plot_skeleton_view",
     "render_skeleton_pyvista",
+    "Skeleton3D",
 ]

@@ -194,3 +194,70 @@ def plot_joint_angles(track, angles=None, *, truth=None, n_sigma: float = 2.0, n
     else:
         panel_axes[0].legend(handles=handles, fontsize=8, loc="best")
     return fig
+
+
+class AngleTraces:
+    """Joint-angle traces with ±n_sigma bands and a frame cursor, updated in place.
+
+    One panel per angle in ``axes``; :meth:`update` changes the lines and bands for new
+    estimates, :meth:`set_cursor` moves the cursor (the only artist a frame step changes).
+
+    Parameters
+    ----------
+    axes : sequence of matplotlib.axes.Axes
+        One per angle.
+    angles : sequence of str
+        Angle names (``track.angle``).
+    n_sigma : float
+    """
+
+    def __init__(self, axes, angles, *, n_sigma: float = 2.0):
+        self.axes, self.angles, self.n_sigma = list(axes), [str(a) for a in angles], n_sigma
+        if len(self.axes) < len(self.angles):
+            raise InputError(f"{len(self.angles)} angles need as many axes")
+        self.lines, self.bands, self.cursors, self.smoothed = [], [], [], []
+        for ax, name in zip(self.axes, self.angles, strict=False):
+            color = SIDE_COLORS[side_of(name)]
+            self.bands.append(ax.add_collection(PolyCollection(
+                [], facecolors=color, alpha=0.25, edgecolors="none",
+                label=f"±{n_sigma:g}σ")))
+            self.lines.append(ax.plot([], [], color=color, linewidth=1.3, label="filtered")[0])
+            self.smoothed.append(ax.plot([], [], color="black", linewidth=0.9,
+                                         label="smoothed")[0])
+            self.cursors.append(ax.axvline(np.nan, color="0.3", linewidth=0.8))
+            ax.set_title(pretty_angle(name), fontsize=9)
+            ax.tick_params(labelsize=7)
+            ax.grid(True, linewidth=0.4, alpha=0.5)
+        if self.axes:
+            self.axes[-1].set_xlabel("time (ms)", fontsize=8)
+
+    def update(self, times_ms, mean, std, *, smoothed=None) -> None:
+        """New estimates: ``mean``, ``std`` ``(n_frame, n_angle)`` degrees; NaN = untracked.
+
+        ``smoothed`` ``(n_frame, n_angle)`` degrees, optional: drawn as a thin black line.
+        """
+        t = np.asarray(times_ms, float)
+        mean, std = np.asarray(mean, float), np.asarray(std, float)
+        for k, ax in enumerate(self.axes[:len(self.angles)]):
+            m, s = mean[:, k], std[:, k]
+            self.lines[k].set_data(t, m)
+            ok = np.isfinite(m) & np.isfinite(s)
+            if ok.any():
+                lo, hi = m[ok] - self.n_sigma * s[ok], m[ok] + self.n_sigma * s[ok]
+                poly = np.concatenate([np.stack([t[ok], lo], -1),
+                                       np.stack([t[ok], hi], -1)[::-1]])
+                self.bands[k].set_verts([poly])
+                pad = 0.05 * max(float(hi.max() - lo.min()), 1.0)
+                ax.set_ylim(float(lo.min()) - pad, float(hi.max()) + pad)
+            else:
+                self.bands[k].set_verts([])
+            sm = (np.full_like(t, np.nan) if smoothed is None
+                  else np.asarray(smoothed, float)[:, k])
+            self.smoothed[k].set_data(t, sm)
+            if t.size:
+                ax.set_xlim(float(np.nanmin(t)), float(np.nanmax(t)) + (t.size == 1))
+
+    def set_cursor(self, time_ms) -> None:
+        """Move the cursor of every panel to ``time_ms``."""
+        for c in self.cursors:
+            c.set_xdata([time_ms, time_ms])

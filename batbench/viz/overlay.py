@@ -204,3 +204,203 @@ def plot_frame_overlay(image, track, frame, camera, *, truth=None, n_sigma: floa
                            facecolor="0.25", labelcolor="white", edgecolor="none")
         legend.set_zorder(10)
     return ax
+
+
+def marker_links(model) -> np.ndarray:
+    """Pairs of markers joined by the skeleton drawn in image views ``(n_link, 2)`` int.
+
+    Each segment's tip marker is joined to the marker at its base, or to the nearest marker up
+    its chain; a chain that reaches the body without a marker joins the body marker nearest to
+    it in the neutral pose. Another animal's model file gives its own drawing, no code needed.
+    """
+    spec = {s: i for i, s in enumerate(model.marker_spec)}        # (side, point) -> marker
+    neutral = model.marker_positions(model.neutral())
+    body = [i for (side, _), i in spec.items() if side is None]
+
+    def nearest_body(m):
+        return body[int(np.argmin(np.linalg.norm(neutral[body] - neutral[m], axis=1)))]
+
+    links = []
+    for side in model.sides:
+        for seg in model.segments:
+            tip = spec.get((side, seg.tip_point))
+            if tip is None:
+                continue
+            base = spec.get((side, seg.base_point)) if seg.base_point else None
+            if base is not None and seg.parent < 0 and body:
+                links.append((nearest_body(base), base))      # a shoulder to the body
+            k = seg
+            while base is None and k.parent >= 0:
+                k = model.segments[k.parent]
+                base = spec.get((side, k.tip_point))
+            if base is None and body:
+                base = nearest_body(tip)
+            if base is not None and base != tip:
+                links.append((base, tip))
+    if len(body) > 1:
+        links.extend((body[i], body[i + 1]) for i in range(len(body) - 1))
+    return np.array(sorted(set(links)), dtype=int).reshape(-1, 2)
+
+
+class CameraOverlay:
+    """The artists of one camera view, updated in place frame after frame.
+
+    :func:`plot_frame_overlay` draws a finished picture; this keeps one artist per layer and
+    changes its data, so an interactive view redraws without rebuilding its figure. Each
+    ``set_*`` method returns True when it changed something (a caller redraws only then).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+    size : (int, int)
+        Image width and height, px. Axes limits are the image's (OpenCV pixel centres at
+        integers, origin top-left), so data coordinates are image pixels.
+    links : (n_link, 2) int array_like
+        Marker pairs of the skeleton (:func:`marker_links`).
+    n_sigma : float
+        Mahalanobis radius of the prediction ellipses.
+
+    Attributes
+    ----------
+    artists : dict
+        ``image``, ``skeleton``, ``ellipses``, ``ellipses_occluded``, ``measurements``,
+        ``clicks``, ``residuals``, ``epipolar``, ``selected`` by name.
+    """
+
+    def __init__(self, ax: Axes, size, links, *, n_sigma: float = 2.0):
+        from matplotlib.collections import LineCollection
+
+        self.ax, self.size, self.n_sigma = ax, (int(size[0]), int(size[1])), float(n_sigma)
+        self.links = np.asarray(links, dtype=int).reshape(-1, 2)
+        w, h = self.size
+        self._blank = np.full((h, w), 96, np.uint8)
+        outline = [patheffects.withStroke(linewidth=2.0, foreground="black")]
+        a = self.artists = {}
+        a["image"] = ax.imshow(self._blank, cmap="gray", vmin=0, vmax=255,
+                               interpolation="nearest", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+        a["skeleton"] = ax.add_collection(LineCollection([], colors="#56B4E9", linewidths=1.0,
+                                                         alpha=0.9, label="model"))
+        a["ellipses"] = ax.add_collection(PolyCollection(
+            [], closed=True, facecolors="none", edgecolors=PREDICTION_COLOR, linewidths=1.0,
+            path_effects=outline, label=f"prediction ±{n_sigma:g}σ"))
+        a["ellipses_occluded"] = ax.add_collection(PolyCollection(
+            [], closed=True, facecolors="none", edgecolors=PREDICTION_COLOR, linewidths=0.9,
+            linestyles=(0, (3, 3)), alpha=0.8, label="prediction (occluded)"))
+        a["epipolar"] = ax.add_collection(LineCollection([], colors="#F0E442", linewidths=0.9,
+                                                         linestyles=(0, (6, 3)),
+                                                         label="epipolar"))
+        a["residuals"] = ax.add_collection(LineCollection([], colors="#D55E00", linewidths=1.2,
+                                                          label="click residual"))
+        a["measurements"] = ax.scatter(np.empty(0), np.empty(0), s=16, marker="o",
+                                       edgecolors="black", linewidths=0.6, zorder=4,
+                                       label="measurements")
+        a["clicks"] = ax.scatter(np.empty(0), np.empty(0), s=70, marker="+",
+                                 color=SOURCE_STYLE[schema.Source.USER][0], linewidths=1.6,
+                                 zorder=5, label="clicks")
+        a["selected"] = ax.scatter(np.empty(0), np.empty(0), s=220, marker="o",
+                                   facecolors="none", edgecolors="white", linewidths=1.4,
+                                   zorder=6, label="selected")
+        ax.set_xlim(-0.5, w - 0.5)
+        ax.set_ylim(h - 0.5, -0.5)
+        ax.set_autoscale_on(False)
+        self._last: dict = {}
+
+    def _changed(self, key, *values) -> bool:
+        """Whether ``values`` differ from those of the last call for ``key`` (then remember)."""
+        old = self._last.get(key)
+        if old is not None and len(old) == len(values) and all(
+                (a is None and b is None) or (a is not None and b is not None and
+                                              np.shape(a) == np.shape(b) and
+                                              np.array_equal(a, b, equal_nan=True))
+                for a, b in zip(old, values, strict=True)):
+            return False
+        self._last[key] = tuple(None if v is None else np.array(v, copy=True) for v in values)
+        return True
+
+    def set_image(self, image) -> bool:
+        """The camera frame ``(H, W)`` uint8 (or None: a blank gray image)."""
+        if image is None:
+            image = self._blank
+        if self._last.get("image_id") is image:
+            return False
+        self._last["image_id"] = image
+        self.artists["image"].set_data(image)
+        return True
+
+    def set_model(self, uv) -> bool:
+        """The skeleton through the model's markers ``uv (n_marker, 2)`` px (NaN: none)."""
+        if not self._changed("model", uv):
+            return False
+        uv = np.asarray(uv, dtype=float)
+        seg = uv[self.links] if self.links.size else np.empty((0, 2, 2))
+        ok = np.isfinite(seg).all(axis=(1, 2))
+        self.artists["skeleton"].set_segments(seg[ok])
+        return True
+
+    def set_prediction(self, uv, cov, visible) -> bool:
+        """Predicted markers ``uv (M, 2)`` px, ``cov (M, 2, 2)`` px², ``visible (M,)`` bool."""
+        if not self._changed("prediction", uv, cov, visible):
+            return False
+        uv, cov = np.asarray(uv, float), np.asarray(cov, float)
+        visible = np.asarray(visible, bool)
+        usable = np.isfinite(uv).all(-1) & np.isfinite(cov).all((-1, -2))
+        polys = ellipse_polygons(np.where(usable[:, None], uv, 0.0),
+                                 np.where(usable[:, None, None], cov, np.eye(2)),
+                                 n_sigma=self.n_sigma, n_vertices=24)
+        self.artists["ellipses"].set_verts(polys[usable & visible])
+        self.artists["ellipses_occluded"].set_verts(polys[usable & ~visible])
+        return True
+
+    def set_measurements(self, uv, source) -> bool:
+        """Measurements ``uv (M, 2)`` px coloured by ``source (M,)`` (:class:`schema.Source`)."""
+        if not self._changed("measurements", uv, source):
+            return False
+        uv = np.asarray(uv, float)
+        seen = np.isfinite(uv).all(-1)
+        colors = [SOURCE_STYLE.get(int(s), ("white", ""))[0] for s in np.asarray(source)[seen]]
+        art = self.artists["measurements"]
+        art.set_offsets(uv[seen].reshape(-1, 2))
+        art.set_facecolors(colors if colors else "none")
+        return True
+
+    def set_clicks(self, uv) -> bool:
+        """Clicks and corrections of this frame ``(n, 2)`` px."""
+        if not self._changed("clicks", uv):
+            return False
+        self.artists["clicks"].set_offsets(np.asarray(uv, float).reshape(-1, 2))
+        return True
+
+    def set_residuals(self, start, end) -> bool:
+        """Lines from each click ``start (n, 2)`` to the fitted marker ``end (n, 2)``, px."""
+        if not self._changed("residuals", start, end):
+            return False
+        seg = np.stack([np.asarray(start, float).reshape(-1, 2),
+                        np.asarray(end, float).reshape(-1, 2)], axis=1)
+        self.artists["residuals"].set_segments(seg[np.isfinite(seg).all(axis=(1, 2))])
+        return True
+
+    def set_epipolar(self, curves) -> bool:
+        """Epipolar curves: a sequence of ``(n_i, 2)`` px polylines (distortion applied)."""
+        curves = [np.asarray(c, float) for c in curves]
+        key = np.concatenate(curves) if curves else np.empty((0, 2))
+        if not self._changed("epipolar", key, np.array([len(c) for c in curves])):
+            return False
+        self.artists["epipolar"].set_segments(curves)
+        return True
+
+    def set_selected(self, uv) -> bool:
+        """Ring around the selected marker at ``uv (2,)`` px, or none (None / NaN)."""
+        uv = np.empty((0, 2)) if uv is None else np.asarray(uv, float).reshape(-1, 2)
+        uv = uv[np.isfinite(uv).all(-1)]
+        if not self._changed("selected", uv):
+            return False
+        self.artists["selected"].set_offsets(uv)
+        return True
+
+    def set_title(self, text: str) -> bool:
+        """The axes title (camera, frame, time)."""
+        if self._last.get("title") == text:
+            return False
+        self._last["title"] = text
+        self.ax.set_title(text, fontsize=9)
+        return True

@@ -404,3 +404,69 @@ def _write_png(image: np.ndarray, path: Path) -> None:
 
     path.parent.mkdir(parents=True, exist_ok=True)
     imsave(path, image)
+
+
+class Skeleton3D:
+    """The model on matplotlib 3D axes, updated in place for a new pose (bones, membranes,
+    markers), in millimetres. :func:`plot_skeleton_3d` draws one finished picture.
+
+    Parameters
+    ----------
+    ax : mpl_toolkits.mplot3d.axes3d.Axes3D
+    model : ArticulatedModel
+    membranes : bool
+        Draw the wing membranes (the body ellipsoid is left out: it costs most of the drawing
+        time and hides little).
+    """
+
+    def __init__(self, ax, model, *, membranes: bool = True, elev: float = 30.0,
+                 azim: float = -150.0):
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+
+        if getattr(ax, "name", "") != "3d":
+            raise InputError("Skeleton3D draws on 3D axes: ax=fig.add_subplot(projection='3d')")
+        self.ax, self.model = ax, model
+        self.membranes = None
+        if membranes:
+            self.membranes = Poly3DCollection([], facecolors=MEMBRANE_COLOR, edgecolors="0.5",
+                                              linewidths=0.2, alpha=0.45, label="membranes")
+            ax.add_collection3d(self.membranes, autolim=False)
+        self.bones = Line3DCollection([], colors="0.15", linewidths=1.8, label="bones")
+        ax.add_collection3d(self.bones, autolim=False)
+        self.markers = ax.scatter([], [], [], s=10, depthshade=False, label="markers")
+        self._colors = _marker_colors(model)
+        ax.set_xlabel("x (mm)", fontsize=7)
+        ax.set_ylabel("y (mm)", fontsize=7)
+        ax.set_zlabel("z (mm)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_box_aspect((1.0, 1.0, 1.0))
+        self._half = None
+
+    def update(self, q, *, scale=None) -> None:
+        """Draw pose ``q (n_q,)`` (m, unit quaternion, rad); NaN hides the drawing."""
+        q = np.asarray(q, dtype=float)
+        if not np.isfinite(q).all():
+            self.bones.set_segments([])
+            if self.membranes is not None:
+                self.membranes.set_verts([])
+            self.markers._offsets3d = (np.empty(0), np.empty(0), np.empty(0))
+            return
+        bones, mesh, xyz = _geometry(self.model, q, scale)
+        bones, xyz = bones * 1e3, xyz * 1e3
+        self.bones.set_segments(bones)
+        if self.membranes is not None:
+            tris = (mesh.vertices * 1e3)[mesh.triangles[mesh.part > 0]]
+            self.membranes.set_verts(tris)
+        # Path3DCollection keeps its 3D points here; set it like scatter() does
+        self.markers._offsets3d = (xyz[:, 0], xyz[:, 1], xyz[:, 2])
+        self.markers.set_facecolors(self._colors)
+        self.markers.set_edgecolors(self._colors)
+        pts = np.concatenate([bones.reshape(-1, 3), xyz])
+        centre = 0.5 * (pts.min(0) + pts.max(0))
+        half = 0.5 * np.max(pts.max(0) - pts.min(0)) * 1.05
+        self._half = half if self._half is None else max(self._half, half)   # no breathing
+        h = self._half
+        self.ax.set_xlim(centre[0] - h, centre[0] + h)
+        self.ax.set_ylim(centre[1] - h, centre[1] + h)
+        self.ax.set_zlim(centre[2] - h, centre[2] + h)

@@ -1,0 +1,100 @@
+"""The viz layer's updatable artists (issue 12): a new frame changes their data, not the figure.
+
+Each check compares what an artist holds after an update with the same quantity computed
+directly (ellipse polygons, forward kinematics, the band's ±2σ edges).
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from batbench.model import load  # noqa: E402
+from batbench.viz import (  # noqa: E402
+    AngleTraces,
+    CameraOverlay,
+    Skeleton3D,
+    ellipse_polygons,
+    marker_links,
+)
+
+MODEL = load("bat52")
+
+
+def test_marker_links_join_every_marker_into_one_skeleton():
+    links = marker_links(MODEL)
+    n = MODEL.n_marker
+    # a tree over the markers: n - 1 links, every marker reachable from body_front
+    assert len(links) == n - 1
+    reach, frontier = {0}, [0]
+    while frontier:
+        a = frontier.pop()
+        for b in links[(links == a).any(1)].ravel():
+            if b not in reach:
+                reach.add(int(b))
+                frontier.append(int(b))
+    assert reach == set(range(n))
+    names = MODEL.marker_names
+    pairs = {frozenset((names[a], names[b])) for a, b in links}
+    assert frozenset(("left_elbow", "left_wrist")) in pairs
+    assert frozenset(("left_knee", "left_ankle")) in pairs
+
+
+def test_camera_overlay_updates_in_place():
+    ax = Figure().add_subplot()
+    ov = CameraOverlay(ax, (640, 480), marker_links(MODEL))
+    n_artists = len(ax.get_children())
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(50, 400, (MODEL.n_marker, 2))
+    cov = np.tile(np.diag([4.0, 1.0]), (MODEL.n_marker, 1, 1))
+    visible = np.arange(MODEL.n_marker) % 3 > 0
+    assert ov.set_prediction(uv, cov, visible)
+    assert not ov.set_prediction(uv, cov, visible)            # same data: nothing to redraw
+    got = [p.vertices[:-1] for p in ov.artists["ellipses"].get_paths()]
+    want = ellipse_polygons(uv[visible], cov[visible], n_vertices=24)
+    np.testing.assert_allclose(np.array(got), want)
+    assert len(ov.artists["ellipses_occluded"].get_paths()) == (~visible).sum()
+    uv[3] = np.nan
+    assert ov.set_model(uv)
+    links = marker_links(MODEL)
+    assert len(ov.artists["skeleton"].get_segments()) == (~(links == 3).any(1)).sum()
+    assert ov.set_measurements(uv, np.full(MODEL.n_marker, 4))
+    assert len(ov.artists["measurements"].get_offsets()) == MODEL.n_marker - 1
+    image = np.zeros((480, 640), np.uint8)
+    assert ov.set_image(image) and not ov.set_image(image)
+    assert ov.set_image(None) and (ov.artists["image"].get_array() == 96).all()
+    assert len(ax.get_children()) == n_artists                # no artist added or rebuilt
+
+
+def test_skeleton3d_draws_the_forward_kinematics():
+    ax = Figure().add_subplot(projection="3d")
+    sk = Skeleton3D(ax, MODEL)
+    q = MODEL.neutral((0.1, 0.2, 0.3))
+    q[MODEL.dof_index("left_elbow_flexion")] = 0.6
+    sk.update(q, scale=1.1)
+    _, origins, tips = MODEL.forward_kinematics(q, scale=1.1)
+    bones = np.stack([origins, tips], axis=-2).reshape(-1, 2, 3) * 1e3
+    np.testing.assert_allclose(np.array(sk.bones._segments3d), bones)
+    sk.update(np.full(MODEL.n_q, np.nan))
+    assert len(sk.bones._segments3d) == 0
+
+
+def test_angle_traces_band_and_cursor():
+    fig = Figure()
+    axes = fig.subplots(2, 1)[:]
+    tr = AngleTraces(axes, ["left_elbow_flexion", "right_knee_flexion"])
+    t = np.arange(10.0)
+    mean = np.stack([np.sin(t), np.cos(t)], -1)
+    std = np.full_like(mean, 0.5)
+    mean[7:] = np.nan                                       # not tracked yet
+    tr.update(t, mean, std)
+    band = tr.bands[0].get_paths()[0].vertices
+    assert np.isclose(band[:, 1].max(), np.nanmax(mean[:, 0] + 1.0))
+    assert np.isclose(band[:, 1].min(), np.nanmin(mean[:, 0] - 1.0))
+    assert band[:, 0].max() == 6.0
+    tr.set_cursor(4.0)
+    assert list(tr.cursors[1].get_xdata()) == [4.0, 4.0]
