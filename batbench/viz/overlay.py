@@ -304,6 +304,9 @@ class CameraOverlay:
         ax.set_ylim(h - 0.5, -0.5)
         ax.set_autoscale_on(False)
         self._last: dict = {}
+        self._full, self._level = None, None
+        # a figure-level text: an axes title re-measures the tick labels on every draw
+        self.title = ax.figure.text(0.01, 0.99, "", ha="left", va="top", fontsize=8)
 
     def _changed(self, key, *values) -> bool:
         """Whether ``values`` differ from those of the last call for ``key`` (then remember)."""
@@ -318,13 +321,48 @@ class CameraOverlay:
         return True
 
     def set_image(self, image) -> bool:
-        """The camera frame ``(H, W)`` uint8 (or None: a blank gray image)."""
+        """The camera frame ``(H, W)`` uint8 (or None: a blank gray image).
+
+        The image is drawn at the power-of-two reduction nearest to one image pixel per screen
+        pixel of the current view (:meth:`refresh_resolution`, called again after a zoom):
+        matplotlib colour-maps and resamples the whole array on every draw, 65 ms for a 1024²
+        frame against 10 ms for the 256² a 272 px view needs.
+        """
         if image is None:
             image = self._blank
         if self._last.get("image_id") is image:
             return False
         self._last["image_id"] = image
-        self.artists["image"].set_data(image)
+        self._full = image
+        self._level = None
+        self.refresh_resolution()
+        return True
+
+    def refresh_resolution(self) -> bool:
+        """Redo the reduction of the image for the current zoom; True when it changed."""
+        image = getattr(self, "_full", None)
+        if image is None:
+            return False
+        x0, x1 = self.ax.get_xlim()
+        width_px = max(self.ax.bbox.width, 1.0)
+        per_screen = abs(x1 - x0) / width_px                 # image px per screen px
+        # the nearest power of two: at most 1.4x coarser than the screen, rarely visible
+        level = int(np.clip(np.round(np.log2(max(per_screen, 1.0))), 0, 4))
+        if level == self._level:
+            return False
+        self._level = level
+        k = 2 ** level
+        h, w = image.shape[:2]
+        hh, ww = h // k * k, w // k * k
+        small = image[:hh, :ww]
+        if k > 1:    # area means: each drawn pixel is the mean of the k x k it stands for
+            import cv2  # 0.3 ms where numpy's reshape-mean takes 11 ms
+
+            small = cv2.resize(np.ascontiguousarray(small), (ww // k, hh // k),
+                               interpolation=cv2.INTER_AREA)
+        art = self.artists["image"]
+        art.set_data(small)
+        art.set_extent((-0.5, ww - 0.5, hh - 0.5, -0.5))     # autoscale is off: view kept
         return True
 
     def set_model(self, uv) -> bool:
@@ -402,5 +440,5 @@ class CameraOverlay:
         if self._last.get("title") == text:
             return False
         self._last["title"] = text
-        self.ax.set_title(text, fontsize=9)
+        self.title.set_text(text)
         return True

@@ -435,10 +435,8 @@ class Skeleton3D:
         ax.add_collection3d(self.bones, autolim=False)
         self.markers = ax.scatter([], [], [], s=10, depthshade=False, label="markers")
         self._colors = _marker_colors(model)
-        ax.set_xlabel("x (mm)", fontsize=7)
-        ax.set_ylabel("y (mm)", fontsize=7)
-        ax.set_zlabel("z (mm)", fontsize=7)
-        ax.tick_params(labelsize=6)
+        # no panes, ticks or labels: they are most of a 3D draw (160 ms against 15 ms here)
+        ax.set_axis_off()
         ax.view_init(elev=elev, azim=azim)
         ax.set_box_aspect((1.0, 1.0, 1.0))
         self._half = None

@@ -281,6 +281,15 @@ class Workbench:
         return self.tracker.ds
 
     @property
+    def _live(self):
+        # The tracker's Dataset object: its variables view the arrays the tracker fills, so
+        # reading them needs no ``tracker.ds`` (which rewrites the correction variables, 7 ms)
+        live = getattr(self, "_live_ds", None)
+        if live is None:
+            live = self._live_ds = self.tracker.ds
+        return live
+
+    @property
     def fitted(self) -> bool:
         """Whether the tracker has been initialised (Fit)."""
         return self.tracker.frame is not None
@@ -589,7 +598,7 @@ class Workbench:
         self._retrack_to(tracked_to)
         self._autosave()
         self._render(traces=True)
-        used = self.ds["observed_uv"].values[self._index(f), c, m]
+        used = self._live["observed_uv"].values[self._index(f), c, m]
         if not self._tracked(f):
             used = np.asarray(uv, float)
             self._say(f"correction of {name} in {self.rig.names[c]} at frame {f} recorded: it "
@@ -725,10 +734,10 @@ class Workbench:
                              "press Fit first")
 
     def _tracked(self, frame) -> bool:
-        return bool(np.isfinite(self.ds["q"].values[self._index(frame), 0]))
+        return bool(np.isfinite(self._live["q"].values[self._index(frame), 0]))
 
     def _tracked_range(self) -> str:
-        ok = np.flatnonzero(np.isfinite(self.ds["q"].values[:, 0]))
+        ok = np.flatnonzero(np.isfinite(self._live["q"].values[:, 0]))
         return f"{self.frames[ok[0]]}–{self.frames[ok[-1]]}" if ok.size else "none"
 
     def _after_track(self, last):
@@ -759,9 +768,9 @@ class Workbench:
     def _estimates(self, frame=None):
         """Model markers of ``frame`` projected into every camera ``(C, M, 2)`` px (NaN)."""
         i = self._index(self.frame if frame is None else frame)
-        xyz = self.ds["marker_xyz"].values[i]
+        xyz = self._live["marker_xyz"].values[i]
         if not np.isfinite(xyz).all():
-            pred = self.ds["predicted_uv"].values[i]
+            pred = self._live["predicted_uv"].values[i]
             return pred
         return self.rig.project(xyz)
 
@@ -779,7 +788,7 @@ class Workbench:
 
     def _frame_info(self) -> str:
         i = self._index(self.frame)
-        ds = self.ds
+        ds = self._live
         parts = [f"frame {self.frame}"]
         if self._tracked(self.frame):
             nis, n = ds["nis"].values[i], ds["n_measurements"].values[i]
@@ -836,13 +845,14 @@ class Workbench:
             fig = self._figure((inches, inches * hpx / wpx + 0.3))
             ax = fig.add_axes((0.0, 0.0, 1.0, 1.0 - 0.3 / (inches * hpx / wpx + 0.3)))
             ax.set_axis_off()
+            # a zoom or pan changes how finely the image must be drawn
+            ax.callbacks.connect("xlim_changed", lambda ax, c=c: self._on_zoom(c))
             self._figs.append(fig)
             self._axes.append(ax)
             self._overlays.append(CameraOverlay(ax, cam.size, links))
             fig.canvas.mpl_connect("button_press_event", lambda e, c=c: self._on_press(e, c))
             fig.canvas.mpl_connect("key_press_event", self._on_key)
-        self._traces_fig = self._figure((5.2, 1.2 + 1.1 * len(self._angles)),
-                                        layout="constrained")
+        self._traces_fig = self._figure((5.2, 1.2 + 1.1 * len(self._angles)))
         self._traces_fig.canvas.mpl_connect("button_press_event", self._on_trace_press)
         self._make_traces(AngleTraces)
         self._fig3d = self._figure((3.6, 3.4))
@@ -914,11 +924,14 @@ class Workbench:
         fig.clear()
         n = max(1, len(self._angles))
         axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
+        # fixed margins: a layout engine re-measures every label on each draw (0.2 s)
+        fig.subplots_adjust(left=0.13, right=0.98, top=0.93, bottom=0.1 + 0.25 / n,
+                            hspace=0.45)
         self._traces = AngleTraces(axes, self._angles)
 
     def _picker_options(self):
         i = self._index(self.frame)
-        ds = self.ds
+        ds = self._live
         tracked = self._tracked(self.frame)
         n_meas = np.isfinite(ds["observed_uv"].values[i, ..., 0]).sum(0)
         n_vis = ds["visible"].values[i].sum(0)
@@ -937,7 +950,7 @@ class Workbench:
         if not self._ready:
             return
         f, i = self.frame, self._index(self.frame)
-        ds = self.ds
+        ds = self._live
         sel = self.model.marker_names.index(self.marker)
         tracked = self._tracked(f)
         est = self._estimates() if tracked else np.full((len(self.rig), self.model.n_marker, 2),
@@ -1048,6 +1061,15 @@ class Workbench:
             return                    # zooming or panning: not a click
         self.click(c, _event_pixel(self._axes[c], event))
 
+    def _on_zoom(self, c):
+        ov = self._overlays[c] if c < len(getattr(self, "_overlays", [])) else None
+        if ov is not None and not getattr(self, "_zooming", False):
+            self._zooming = True
+            try:
+                ov.refresh_resolution()
+            finally:
+                self._zooming = False
+
     def _on_key(self, event):
         if event.key in ("right", "n"):
             self.next()
@@ -1057,7 +1079,7 @@ class Workbench:
     def _on_trace_press(self, event):
         if event.inaxes is None or event.xdata is None:
             return
-        t = 1e3 * self.ds[schema.TIME].values
+        t = 1e3 * self._live[schema.TIME].values
         self.goto(int(self.frames[int(np.argmin(np.abs(t - event.xdata)))]))
 
     def _on_pick(self, change):
