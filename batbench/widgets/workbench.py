@@ -400,13 +400,31 @@ class Workbench:
         return c, uv
 
     @_ui
-    def fit(self):
+    def fit(self, *, observations=False, frame=None):
         """Initialise the tracker from the clicks (paper eq. 2–6); lists weak joints.
+
+        Parameters
+        ----------
+        observations : bool
+            Fit to the imported observations (DLTdv, Argus) instead of clicks: of ``frame``, or
+            of the first frame with enough markers.
+        frame : int, optional
+            With ``observations``: the frame to fit.
 
         Returns
         -------
         InitialFit or None
         """
+        if observations:
+            fit = self.tracker.initialize(frame=None if frame is None else
+                                          self._check_frame(frame))
+            self.frame = int(self.tracker.frame)
+            self._history.append(("fit",))
+            self._autosave()
+            self._render(traces=True)
+            self._say(f"fitted the observations of frame {self.frame}"
+                      + ("; weakly determined: " + ", ".join(fit.weak) if fit.weak else ""))
+            return fit
         if not self._clicks:
             raise InputError("no clicks yet: select a marker, click it in two or more cameras "
                              "(at least three of body_front, body_rear and the shoulders), "
