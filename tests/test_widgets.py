@@ -286,12 +286,19 @@ def test_traces_follow_the_track_and_a_trace_click_jumps(seq):
     std = wb.ds.joint_angle_std.sel(angle="left_elbow_flexion").values
     assert np.isclose(band[:, 1].max(), np.nanmax(y + 2 * std))
     ax = traces.axes[k]
-    wb._traces_fig.canvas.draw()
+    ax.figure.canvas.draw()
     x, yy = ax.transData.transform((t[17], y[17]))
     event = MouseEvent("button_press_event", wb._traces_fig.canvas, x, yy, MouseButton.LEFT)
     wb._traces_fig.canvas.callbacks.process("button_press_event", event)
     assert wb.frame == 17
-    assert traces.cursors[k].get_xdata()[0] == pytest.approx(t[17])
+    # the cursor is drawn over the panels' pixels at frame 17's time
+    x_cursor = wb._traces_cursor.get_segments()[k][0, 0]
+    assert x_cursor == pytest.approx(ax.transData.transform((t[17], 0.0))[0])
+    # the shown figure is the panels' rendering, pixel for pixel
+    wb._traces_cursor.set_visible(False)
+    wb._traces_fig.canvas.draw()
+    np.testing.assert_array_equal(np.asarray(wb._traces_fig.canvas.buffer_rgba()),
+                                  np.asarray(ax.figure.canvas.buffer_rgba()))
     wb.smooth()
     sm = traces.smoothed[k].get_data()[1]
     np.testing.assert_array_equal(sm, wb.tracker.smoothed.joint_angle.sel(
@@ -309,6 +316,18 @@ def test_next_tracks_the_next_frame_like_step(seq):
     plain.step()
     plain.step()
     assert_same_track(wb.ds, plain.ds)
+
+
+def test_arrow_keys_on_a_view_step_frames(seq):
+    from matplotlib.backend_bases import KeyEvent
+
+    wb = Workbench(seq, mode="markers", autosave=False)
+    wb.fit()
+    canvas = wb._figs[2].canvas
+    for key, frame in (("right", 1), ("right", 2), ("left", 1), ("n", 2), ("p", 1)):
+        canvas.callbacks.process("key_press_event", KeyEvent("key_press_event", canvas, key))
+        assert wb.frame == frame
+    assert wb.tracker.frame == 2                      # stepping on tracked the new frames
 
 
 def test_every_click_is_autosaved_and_restored(seq, tmp_path):

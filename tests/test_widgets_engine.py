@@ -148,9 +148,11 @@ def test_clicks_recorded_in_the_dataset_and_close(sequence):
         np.testing.assert_array_equal(ds.click_uv.values, uv)
         assert ds.click_sigma.values[0, 0] == 1.5 and np.isnan(ds.click_sigma.values[1, 0])
         assert ds.click_uv.attrs["units"] == "pixel"
+        others = set(reader_threads())          # other tests' trackers may have their own
         tracker.evidence.frame_image(tracker, 0, 0)          # starts the reader thread
-        assert reader_threads()
-    assert not reader_threads()                                 # close() stopped it
+        mine = set(reader_threads()) - others
+        assert mine
+    assert not any(t.is_alive() for t in mine)                  # close() stopped it
 
 
 def reader_threads():

@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import asyncio
 import html
-import logging
 import tomllib
 from pathlib import Path
 
 import numpy as np
+from matplotlib.artist import Artist
 
 from batbench import schema
 from batbench.errors import BatbenchError, InputError, SequenceError
@@ -28,7 +28,6 @@ from batbench.widgets.session import Click, Correction, Session, read_session, w
 
 __all__ = ["Workbench", "display_to_image", "image_to_display", "marker_state"]
 
-_log = logging.getLogger(__name__)
 
 #: angles shown by default in the traces (present in bat52; others fall back to the first three)
 DEFAULT_TRACES = ("left_elbow_flexion", "left_wrist_flexion", "left_knee_flexion")
@@ -185,6 +184,7 @@ class Workbench:
         self._has_images = bool(getattr(self.sequence, "has_frames", False)) and \
             hasattr(self.sequence, "frames")
         self._image_cache: dict = {}
+        self._reader = None
         self._obs = self._display_observations()
         self.frame = int(self.frames[0])
         self.marker = self.model.marker_names[0]
@@ -324,6 +324,7 @@ class Workbench:
         self._render(traces=getattr(self, "_data_changed", False))
         self._data_changed = False
         self._say("")
+        self._prefetch(f + 1)
         return f
 
     def next(self):
@@ -773,15 +774,38 @@ class Workbench:
     def _image(self, c, frame):
         if not self._has_images:
             return None
-        ev = self.tracker.evidence
-        if hasattr(ev, "frame_image") and getattr(ev, "name", "") == "images":
-            return ev.frame_image(self.tracker, c, self._index(frame))
         key = (c, int(frame))
-        if key not in self._image_cache:
-            if len(self._image_cache) > 4 * len(self.rig):
-                self._image_cache.pop(next(iter(self._image_cache)))
-            self._image_cache[key] = self.sequence.frames(c, int(frame))
-        return self._image_cache[key]
+        entry = self._image_cache.get(key)
+        if entry is None:
+            ev = self.tracker.evidence
+            if hasattr(ev, "frame_image") and getattr(ev, "name", "") == "images":
+                return ev.frame_image(self.tracker, c, self._index(frame))   # tracker's cache
+            entry = self._image_cache[key] = self.sequence.frames(c, int(frame))
+        if not isinstance(entry, np.ndarray):
+            entry = self._image_cache[key] = entry.result()
+        return entry
+
+    def _prefetch(self, frame):
+        """Read the frames of ``frame`` in a background thread (PNG decoding is a third of a
+        step); only from image folders, whose reads are independent files (a video decoder
+        is shared with the tracker's reader and must not be read from two threads)."""
+        if not self._has_images or frame not in self._frame_numbers:
+            return
+        if getattr(self.tracker.evidence, "name", "") == "images" and not self._tracked(frame):
+            return                    # tracking will read it, into the tracker's cache
+        if not all(Path(self.sequence.video_path(c)).is_dir() for c in range(len(self.rig))):
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        if self._reader is None:
+            self._reader = ThreadPoolExecutor(1, thread_name_prefix="batbench-workbench-frames")
+        for c in range(len(self.rig)):
+            key = (c, int(frame))
+            if key not in self._image_cache:
+                self._image_cache[key] = self._reader.submit(self.sequence.frames, c, int(frame))
+        keep = {(c, f) for c in range(len(self.rig)) for f in (self.frame, int(frame))}
+        for key in [k for k in self._image_cache if k not in keep][:-2 * len(self.rig) or None]:
+            del self._image_cache[key]
 
     def _estimates(self, frame=None):
         """Model markers of ``frame`` projected into every camera ``(C, M, 2)`` px (NaN)."""
@@ -936,16 +960,37 @@ class Workbench:
         self.widget.add_class("batbench-workbench")
 
     def _make_traces(self, cls=None):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.collections import LineCollection
+        from matplotlib.figure import Figure
+        from matplotlib.transforms import IdentityTransform
+
         from batbench.viz import AngleTraces
 
-        fig = self._traces_fig
-        fig.clear()
+        # The traces are drawn into an off-screen figure and shown as its pixels: a frame step
+        # moves only the cursor, and redrawing three panels of lines, bands and labels for it
+        # was the slowest part of a step (90 ms against 5 ms for the pixels and the cursor).
+        shown = self._traces_fig
+        shown.clear()
+        src = Figure(figsize=shown.get_size_inches(), dpi=shown.dpi)
+        FigureCanvasAgg(src)
         n = max(1, len(self._angles))
-        axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
+        axes = src.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
         # fixed margins: a layout engine re-measures every label on each draw (0.2 s)
-        fig.subplots_adjust(left=0.13, right=0.98, top=0.93, bottom=0.1 + 0.25 / n,
+        src.subplots_adjust(left=0.13, right=0.98, top=0.93, bottom=0.1 + 0.25 / n,
                             hspace=0.45)
         self._traces = AngleTraces(axes, self._angles)
+        self._traces_backdrop = shown.add_artist(_Pixels(src))
+        self._traces_cursor = shown.add_artist(LineCollection(
+            [], colors="0.2", linewidths=1.0, transform=IdentityTransform(), zorder=3))
+
+    def _set_trace_cursor(self, t_ms):
+        segments = []
+        for ax in self._traces.axes[:len(self._angles)]:
+            x = ax.transData.transform((t_ms, 0.0))[0]
+            if ax.bbox.x0 <= x <= ax.bbox.x1:
+                segments.append([(x, ax.bbox.y0), (x, ax.bbox.y1)])
+        self._traces_cursor.set_segments(segments)
 
     def _picker_options(self):
         i = self._index(self.frame)
@@ -1020,10 +1065,12 @@ class Workbench:
             self._traces.update(1e3 * ds[schema.TIME].values, mean, std,
                                 smoothed=None if sm is None else
                                 sm["joint_angle"].sel(angle=names).values)
+            self._traces_backdrop.stale_source = True
+            self._last_cursor = None          # the axes limits may have moved
             self._dirty.add(self._traces_fig)
         if t_ms != getattr(self, "_last_cursor", None):
             self._last_cursor = t_ms
-            self._traces.set_cursor(t_ms)
+            self._set_trace_cursor(t_ms)
             self._dirty.add(self._traces_fig)
         self._updating = True
         try:
@@ -1095,10 +1142,13 @@ class Workbench:
             self.previous()
 
     def _on_trace_press(self, event):
-        if event.inaxes is None or event.xdata is None:
-            return
-        t = 1e3 * self._live[schema.TIME].values
-        self.goto(int(self.frames[int(np.argmin(np.abs(t - event.xdata)))]))
+        # the shown figure holds pixels only: find the panel under the press in the source
+        for ax in self._traces.axes[:len(self._angles)]:
+            if ax.bbox.contains(event.x, event.y):
+                t_ms = ax.transData.inverted().transform((event.x, event.y))[0]
+                t = 1e3 * self._live[schema.TIME].values
+                self.goto(int(self.frames[int(np.argmin(np.abs(t - t_ms)))]))
+                return
 
     def _on_pick(self, change):
         if not self._updating and change["new"] is not None:
@@ -1161,9 +1211,34 @@ class Workbench:
         display(self.widget)
 
     def close(self):
-        """Close the widgets and the tracker's reader thread."""
+        """Close the widgets and the reader threads (the workbench's and the tracker's)."""
+        if self._reader is not None:
+            self._reader.shutdown(wait=True, cancel_futures=True)
+            self._reader = None
         self.tracker.close()
         self.widget.close()
+
+
+class _Pixels(Artist):
+    """Draws another figure's rendering pixel for pixel (re-rendered when marked stale, or when
+    the shown figure's dpi or size changed, e.g. on a high-resolution screen)."""
+
+    def __init__(self, source):
+        super().__init__()
+        self.source, self.stale_source, self._buffer = source, True, None
+
+    def draw(self, renderer):
+        fig, src = self.figure, self.source
+        if self.stale_source or src.dpi != fig.dpi or \
+                tuple(src.get_size_inches()) != tuple(fig.get_size_inches()):
+            src.set_dpi(fig.dpi)
+            src.set_size_inches(fig.get_size_inches())
+            src.canvas.draw()
+            self._buffer = np.asarray(src.canvas.buffer_rgba()).copy()
+            self.stale_source = False
+        gc = renderer.new_gc()
+        renderer.draw_image(gc, 0, 0, self._buffer[::-1])     # rows bottom-up for the renderer
+        gc.restore()
 
 
 def _open_source(source, config):

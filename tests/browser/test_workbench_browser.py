@@ -4,11 +4,11 @@ A JupyterLab server opens ``notebooks/02_initialise_and_correct.ipynb`` with its
 (``BATBENCH_AUTOPILOT=0``), so nothing is clicked for us. The test runs the notebook from the
 menu, then does what a person does: picks markers in the list and clicks the camera canvases at
 the true marker positions (plus 1 px of noise), presses Fit, steps frames with the ▶ button,
-clicks a correction and presses Save. Where to click comes from the kernel itself: a second
-client on the same kernel reads each figure's transform (image pixel -> display pixel) and the
-device pixel ratio. The assertions are on the kernel's state (the clicks and the correction in
-``wb.tracker.ds``) and on the saved file. Screenshots of each stage go to
-``tests/browser/artifacts/``.
+tracks on with Track, clicks a correction and presses Save. Where to click comes from the
+kernel itself: a second client on the same kernel reads each figure's transform (image pixel
+-> display pixel) and the device pixel ratio. The assertions are on the kernel's state (the
+clicks and the correction in ``wb.tracker.ds``) and on the saved file. Screenshots of each
+stage go to ``tests/browser/artifacts/``.
 
 The browser is Debian's ``chromium`` (``.ci/run`` installs it); without it the test fails.
 """
@@ -41,6 +41,7 @@ TOKEN = "batbench-browser-test"
 SIDE = ("shoulder", "elbow", "wrist", "thumb", "d3_tip", "d4_tip", "d5_tip", "knee", "ankle")
 MARKERS = ("body_front", "body_rear", *(f"{s}_{p}" for s in ("left", "right") for p in SIDE))
 CAMERAS = (0, 1)
+LAST = 12            # stepped to frame 5 with the button, then "track to frame" 12
 
 GEOMETRY = """
 import json as _json
@@ -221,12 +222,19 @@ def test_initialise_step_correct_save_in_jupyterlab(lab):
             for k in range(1, 6):
                 page.locator(".batbench-workbench button", has_text="▶").first.click()
                 kernel.wait_for("[wb.frame, wb.tracker.frame]", [k, k], timeout=60)
-            shot(page, "04_stepped")
+            # "track to frame" runs in the kernel's event loop, frame after frame
+            target = page.locator(".batbench-workbench input[type=number]").first
+            target.fill(str(LAST))
+            target.press("Enter")
+            app = page.locator(".batbench-workbench")
+            app.get_by_role("button", name="Track", exact=True).click()
+            kernel.wait_for("[wb.frame, wb.tracker.frame]", [LAST, LAST], timeout=120)
+            shot(page, "04_tracked")
 
             marker = "left_d3_tip"
             picker.select_option(index=names.index(marker))
             kernel.wait_for("wb.marker", marker)
-            fix = seq.truth.uv.sel(frame=5, camera="cam1", marker=marker).values + [1.0, -1.0]
+            fix = seq.truth.uv.sel(frame=LAST, camera="cam1", marker=marker).values + [1.0, -1.0]
             click_image_pixel(page, kernel, 1, marker, fix)
             kernel.wait_for("len(wb.tracker.corrections)", 1, timeout=30)
             shot(page, "05_corrected")
@@ -258,8 +266,8 @@ def test_initialise_step_correct_save_in_jupyterlab(lab):
     assert moved.max() < 6.0 + 3.0, moved
     err = np.linalg.norm(used - true0, axis=-1)[clicked]
     assert np.median(err) < 0.5, err
-    assert state["correction"] == [marker, 5, "cam1"], state
+    assert state["correction"] == [marker, LAST, "cam1"], state
     back = open_track(saved)
     assert list(back.correction_marker.values) == [marker]
-    assert int(back.q.notnull().all("dof").sum()) == 6          # frames 0-5 tracked
+    assert int(back.q.notnull().all("dof").sum()) == LAST + 1    # frames 0..LAST tracked
     np.testing.assert_allclose(back.click_uv.values[clicked], used[clicked])
