@@ -29,6 +29,9 @@ from batbench.widgets.session import Click, Correction, Session, read_session, w
 __all__ = ["Workbench", "display_to_image", "image_to_display", "marker_state"]
 
 
+#: frames tracked by stepping on between two redraws of the traces' panels
+TRACE_EVERY = 10
+
 #: angles shown by default in the traces (present in bat52; others fall back to the first three)
 DEFAULT_TRACES = ("left_elbow_flexion", "left_wrist_flexion", "left_knee_flexion")
 
@@ -317,12 +320,15 @@ class Workbench:
         tracked first (so next and play step the tracker)."""
         f = self._check_frame(frame)
         t = self.tracker
+        traces = False
         if self.fitted and f == t.frame + 1 and not self._tracked(f) and t.stage == "updated":
             t.step()
-            self._data_changed = True
+            # stepping on adds one point to each trace; redrawing the panels for it costs
+            # more than the rest of the step, so they catch up every TRACE_EVERY frames (and
+            # on any other action)
+            traces = f - getattr(self, "_traces_frame", -TRACE_EVERY) >= TRACE_EVERY
         self.frame = f
-        self._render(traces=getattr(self, "_data_changed", False))
-        self._data_changed = False
+        self._render(traces=traces)
         self._say("")
         self._prefetch(f + 1)
         return f
@@ -1066,6 +1072,7 @@ class Workbench:
                                 smoothed=None if sm is None else
                                 sm["joint_angle"].sel(angle=names).values)
             self._traces_backdrop.stale_source = True
+            self._traces_frame = f
             self._last_cursor = None          # the axes limits may have moved
             self._dirty.add(self._traces_fig)
         if t_ms != getattr(self, "_last_cursor", None):
