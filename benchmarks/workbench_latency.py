@@ -102,11 +102,11 @@ def main(argv=None) -> int:
     tracker = Tracker(seq, config=TrackerConfig(allow_unobserved=True), mode="images")
     wb = Workbench(seq, tracker=tracker, autosave=False, clicks=False)
     wb.raise_errors = True
-    figures = [*wb._figs, wb._traces_fig, wb._fig3d]
+    figures = [*wb.camera_figures, wb.traces_figure, wb.figure_3d]
     for fig in figures:                                  # the first draw builds caches
         fig.canvas.draw()
     renderer = Renderer(figures)
-    views = wb._figs
+    views = wb.camera_figures
     results = {k: [] for k in ("click_before_fit", "click_correction", "step_tracked",
                                "step_tracking")}
     true0 = seq.truth.uv.sel(frame=0).transpose("camera", "marker", "uv_axis").values

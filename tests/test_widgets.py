@@ -185,7 +185,7 @@ def test_a_sequence_without_frames_opens_in_marker_mode(seq, tmp_path):
         shutil.copy(seq.path / name, folder / name)
     wb = Workbench(folder, autosave=tmp_path / "nf.json")
     assert "no frames" in wb.status and "marker mode" in wb.status
-    overlay = wb._overlays[0].artists
+    overlay = wb.overlays[0].artists
     assert (overlay["image"].get_array() == 96).all()                   # a blank image
     obs = seq.observations.uv.sel(frame=0, camera="cam0").values
     assert len(overlay["measurements"].get_offsets()) == np.isfinite(obs[:, 0]).sum()
@@ -199,7 +199,7 @@ def test_a_sequence_without_frames_opens_in_marker_mode(seq, tmp_path):
 
 def test_canvas_click_converts_display_to_image_pixels(seq):
     wb = Workbench(seq, mode="markers", autosave=False, clicks=False, snap=False)
-    ax, fig = wb._axes[1], wb._figs[1]
+    ax, fig = wb.camera_axes[1], wb.camera_figures[1]
     fig.canvas.draw()
     # the image's corner pixels sit at the axes' corners (pixel centres at integers)
     x0, y0, x1, y1 = ax.bbox.extents
@@ -245,7 +245,7 @@ def test_picker_states_follow_the_frame(seq):
     wb.fit()
     wb.track(20)
     wb.goto(20)
-    labels = dict((v, k) for k, v in wb._picker.options)
+    labels = dict((v, k) for k, v in wb.picker.options)
     measured = np.isfinite(wb.ds.observed_uv.sel(frame=20).values[..., 0]).sum(0)
     for m, name in enumerate(wb.model.marker_names):
         if measured[m]:
@@ -257,7 +257,7 @@ def test_picker_states_follow_the_frame(seq):
 def test_only_changed_views_are_redrawn(seq):
     wb = Workbench(seq, mode="markers", autosave=False, clicks=False, snap=False)
     drawn = []
-    for fig in [*wb._figs, wb._fig3d, wb._traces_fig]:
+    for fig in [*wb.camera_figures, wb.figure_3d, wb.traces_figure]:
         fig.canvas.draw_idle = lambda fig=fig: drawn.append(fig)
     wb.goto(0)                                        # nothing changed
     wb.select_marker("body_rear")                     # no clicks: nothing to show for it
@@ -266,20 +266,20 @@ def test_only_changed_views_are_redrawn(seq):
     wb.select_marker("body_front")
     wb.click(0, uv)
     # the click in cam0 and its epipolar curves in the other cameras; no 3D, no traces
-    assert set(map(id, drawn)) == set(map(id, wb._figs))
+    assert set(map(id, drawn)) == set(map(id, wb.camera_figures))
     drawn.clear()
     wb.click(0, uv)                                   # the same click again changes nothing
     assert drawn == []
     wb.goto(1)                                        # a new frame: images, 3D and cursor
-    assert set(map(id, drawn)) == set(map(id, [*wb._figs, wb._traces_fig]))
+    assert set(map(id, drawn)) == set(map(id, [*wb.camera_figures, wb.traces_figure]))
 
 
 def test_traces_follow_the_track_and_a_trace_click_jumps(seq):
     wb = Workbench(seq, mode="markers", autosave=False)
     wb.fit()
     wb.track(40)
-    traces = wb._traces
-    k = wb._angles.index("left_elbow_flexion")
+    traces = wb.traces
+    k = wb.angles.index("left_elbow_flexion")
     t, y = traces.lines[k].get_data()
     np.testing.assert_array_equal(y, wb.ds.joint_angle.sel(angle="left_elbow_flexion").values)
     band = traces.bands[k].get_paths()[0].vertices
@@ -288,16 +288,16 @@ def test_traces_follow_the_track_and_a_trace_click_jumps(seq):
     ax = traces.axes[k]
     ax.figure.canvas.draw()
     x, yy = ax.transData.transform((t[17], y[17]))
-    event = MouseEvent("button_press_event", wb._traces_fig.canvas, x, yy, MouseButton.LEFT)
-    wb._traces_fig.canvas.callbacks.process("button_press_event", event)
+    event = MouseEvent("button_press_event", wb.traces_figure.canvas, x, yy, MouseButton.LEFT)
+    wb.traces_figure.canvas.callbacks.process("button_press_event", event)
     assert wb.frame == 17
     # the cursor is drawn over the panels' pixels at frame 17's time
-    x_cursor = wb._traces_cursor.get_segments()[k][0, 0]
+    x_cursor = wb.traces_cursor.get_segments()[k][0, 0]
     assert x_cursor == pytest.approx(ax.transData.transform((t[17], 0.0))[0])
     # the shown figure is the panels' rendering, pixel for pixel
-    wb._traces_cursor.set_visible(False)
-    wb._traces_fig.canvas.draw()
-    np.testing.assert_array_equal(np.asarray(wb._traces_fig.canvas.buffer_rgba()),
+    wb.traces_cursor.set_visible(False)
+    wb.traces_figure.canvas.draw()
+    np.testing.assert_array_equal(np.asarray(wb.traces_figure.canvas.buffer_rgba()),
                                   np.asarray(ax.figure.canvas.buffer_rgba()))
     wb.smooth()
     sm = traces.smoothed[k].get_data()[1]
@@ -309,7 +309,7 @@ def test_next_tracks_the_next_frame_like_step(seq):
     wb = Workbench(seq, mode="markers", autosave=False)
     wb.fit()
     wb.next()
-    wb._buttons["next"].click()                       # the button calls the same method
+    wb.buttons["next"].click()                       # the button calls the same method
     assert wb.frame == 2 and wb.tracker.frame == 2
     plain = Tracker(seq)
     plain.initialize()
@@ -323,7 +323,7 @@ def test_arrow_keys_on_a_view_step_frames(seq):
 
     wb = Workbench(seq, mode="markers", autosave=False)
     wb.fit()
-    canvas = wb._figs[2].canvas
+    canvas = wb.camera_figures[2].canvas
     for key, frame in (("right", 1), ("right", 2), ("left", 1), ("n", 2), ("p", 1)):
         canvas.callbacks.process("key_press_event", KeyEvent("key_press_event", canvas, key))
         assert wb.frame == frame
@@ -366,3 +366,49 @@ def test_a_restored_session_retracks_to_the_same_track(seq, tmp_path):
     assert again.tracker.frame == 25 and again.frame == 10
     assert_same_track(again.ds, wb.ds)
     assert again.tracker.corrections == wb.tracker.corrections
+
+
+def test_epipolar_curves_pass_through_the_marker_in_the_other_cameras(seq):
+    wb = Workbench(seq, mode="markers", autosave=False, clicks=False, snap=False)
+    wb.select_marker("left_wrist")
+    wb.click(0, true_uv(seq, 0, "cam0", "left_wrist"))
+    for c in (1, 2, 3):
+        curves = wb.overlays[c].artists["epipolar"].get_segments()
+        assert len(curves) == 1                   # the one click, in camera 0
+        target = true_uv(seq, 0, seq.rig.names[c], "left_wrist")
+        # a polyline sampled every few px: its nearest vertex is within half a step of it
+        pts = curves[0]
+        step = np.median(np.linalg.norm(np.diff(pts, axis=0), axis=1))
+        assert np.min(np.linalg.norm(pts - target, axis=1)) < 0.5 * step + 0.01
+    assert wb.overlays[0].artists["epipolar"].get_segments() == []
+    wb.select_marker("body_front")                # curves are the selected marker's
+    assert all(ov.artists["epipolar"].get_segments() == [] for ov in wb.overlays)
+
+
+def test_stop_cancels_tracking_between_frames(seq):
+    import asyncio
+
+    wb = Workbench(seq, mode="markers", autosave=False)
+    wb.fit()
+    seen = []
+    step = wb.tracker.step
+
+    def counting_step():
+        result = step()
+        seen.append(wb.tracker.frame)
+        if len(seen) == 7:
+            wb.stop()                             # what the Stop button does
+        return result
+
+    wb.tracker.step = counting_step
+
+    async def main():
+        await wb.track_async(to=200)
+
+    asyncio.run(main())
+    assert wb.tracker.frame == 7 and wb.frame == 7
+    assert "stopped" in wb.status
+    plain = Tracker(seq)
+    plain.initialize()
+    plain.run(stop=8, progress=False)
+    assert_same_track(wb.ds, plain.ds)

@@ -308,6 +308,58 @@ class Workbench:
         """The frame the clicks were made in (None before the first click)."""
         return self._click_frame
 
+    # the parts of the app, for tests, benchmarks and people who want to restyle a view
+    @property
+    def camera_figures(self) -> tuple:
+        """The camera views' figures, in camera order (ipympl canvases)."""
+        return tuple(self._figs)
+
+    @property
+    def camera_axes(self) -> tuple:
+        """The camera views' axes (data coordinates are OpenCV image pixels)."""
+        return tuple(self._axes)
+
+    @property
+    def overlays(self) -> tuple:
+        """The camera views' :class:`batbench.viz.CameraOverlay` (artists by layer)."""
+        return tuple(self._overlays)
+
+    @property
+    def traces(self):
+        """The :class:`batbench.viz.AngleTraces` of the chosen angles (off-screen panels)."""
+        return self._traces
+
+    @property
+    def traces_figure(self):
+        """The shown traces figure: the panels' pixels and the frame cursor."""
+        return self._traces_fig
+
+    @property
+    def traces_cursor(self):
+        """The frame cursor over the traces (a LineCollection in display pixels)."""
+        return self._traces_cursor
+
+    @property
+    def angles(self) -> tuple:
+        """The angles traced (``track.angle`` names)."""
+        return tuple(self._angles)
+
+    @property
+    def figure_3d(self):
+        """The 3D view's figure."""
+        return self._fig3d
+
+    @property
+    def buttons(self) -> dict:
+        """The action buttons by name: prev, next, fit, track, stop, smooth, save, undo,
+        retrack."""
+        return dict(self._buttons)
+
+    @property
+    def picker(self):
+        """The marker list (ipywidgets.Select; labels give each marker's state)."""
+        return self._picker
+
     @property
     def status(self) -> str:
         """The status line: frame, NIS, outliers, then the latest message."""
@@ -1185,12 +1237,14 @@ class Workbench:
         if loop is None or not self.fitted:
             self.track(to=self._target.value)
             return
-        self._task = loop.create_task(self._track_async(self._target.value))
+        self._task = loop.create_task(self.track_async(to=self._target.value))
 
-    async def _track_async(self, to):
-        """Track frame by frame, yielding to the kernel between frames so Stop is heard."""
+    async def track_async(self, n_frames=None, *, to=None):
+        """:meth:`track` as a coroutine that yields to the event loop between frames, so a
+        Stop (:meth:`stop`) is heard: what the Track button runs in a kernel."""
         try:
-            stop = self._stop(None, to)
+            self._require_fit("tracking")
+            stop = self._stop(n_frames, to)
         except BatbenchError as exc:
             self._say(str(exc), level="error")
             self._flush()

@@ -46,7 +46,7 @@ LAST = 12            # stepped to frame 5 with the button, then "track to frame"
 GEOMETRY = """
 import json as _json
 _out = []
-for _c, (_fig, _ax) in enumerate(zip(wb._figs, wb._axes)):
+for _c, (_fig, _ax) in enumerate(zip(wb.camera_figures, wb.camera_axes)):
     _pts = {{_m: [list(map(float, _ax.transData.transform(_p))) for _p in _uv]
              for _m, _uv in {points!r}.get(str(_c), {{}}).items()}}
     _out.append(dict(ratio=float(_fig.canvas.device_pixel_ratio),
