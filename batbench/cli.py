@@ -233,7 +233,14 @@ def _track(args: argparse.Namespace) -> int:
     ds = tracker.ds
     if args.smooth:
         ds = tracker.smooth()
-    tracker.save(args.out, smoothed=args.smooth)
+    if tracker.personalisation is not None or args.animal:
+        # the animal is known; the skin's slow sliding about it is followed in 3D as well
+        ds = tracker.follow_skin(ds)
+        from batbench.io import save_track
+
+        save_track(ds, args.out)
+    else:
+        tracker.save(args.out, smoothed=args.smooth)
     if tracker.personalisation is not None:
         from batbench.io import write_animal
 

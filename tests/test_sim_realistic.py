@@ -138,8 +138,11 @@ def test_motion_blur_smears_a_fast_dot_along_its_path_around_the_true_position(
     true_uv = sharp.uv[0, m]
     assert np.linalg.norm(c_still - true_uv) < 0.3
     assert np.linalg.norm(c_moving - true_uv) < 0.1 * length + 0.3
-    # a dot swept uniformly over a length L: variance along the path grows by L^2 / 12
-    assert spread_moving ** 2 - spread_still ** 2 == pytest.approx(length ** 2 / 12, rel=0.35)
+    # the blurred dot is the mean of the dots at the exposure's sub-frame poses, so its variance
+    # along the path grows by the variance of those positions along it (L^2 / 12 for a uniform
+    # sweep; the wingtip accelerates, so the positions themselves are the oracle)
+    along = (path - path.mean(0)) @ direction
+    assert spread_moving ** 2 - spread_still ** 2 == pytest.approx(np.mean(along**2), rel=0.2)
     np.testing.assert_allclose(blurred.uv, sharp.uv)            # truth at the frame time
 
 

@@ -168,5 +168,5 @@ def test_track_twelve_markers_and_a_custom_body_marker(sequence, dltdv_files, tm
                                ds.segment_length.values)
     bad = tmp_path / "bad_map.toml"
     bad.write_text('[markers]\npt1 = { segment = "wing", name = "x" }\n')
-    assert main([*args[:7], str(bad), *args[8:], "--out", str(again)]) == 2
+    assert main([*args[:8], str(bad), *args[9:], "--out", str(again)]) == 2
     assert "segment 'wing'" in capsys.readouterr().err

@@ -70,6 +70,10 @@ class Personalisation:
         Indices (into the observations' frames) of the frames fitted.
     poses : (n_used, n_q) ndarray
         Their fitted poses.
+    pose_std : (6 + n_q - 7,) ndarray
+        Standard deviation of a frame's pose due to the animal's own uncertainty, averaged
+        over the frames fitted: body position (m), body rotation vector (rad), joint angles
+        (rad). The tracker adds it to the angles' uncertainty.
     rms_whitened : float
         RMS whitened reprojection residual at the solution (per coordinate).
     determined : tuple of str
@@ -87,6 +91,7 @@ class Personalisation:
     camera_sigma_px: np.ndarray
     frames: np.ndarray
     poses: np.ndarray
+    pose_std: np.ndarray
     rms_whitened: float
     determined: tuple[str, ...]
     messages: tuple[str, ...] = ()
@@ -364,7 +369,8 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     A[:, np.arange(n_pose), np.arange(n_pose)] += 1 / p_prior_std**2
     B = np.einsum("kri,kr,krj->kij", Jl, W, Jg)
     Cg = np.einsum("kri,kr,krj->ij", Jg, W, Jg) + np.diag(1 / g_prior_std**2)
-    schur = Cg - np.einsum("kij,kil->jl", B, np.linalg.solve(A, B))
+    AiB = np.linalg.solve(A, B)                                       # d pose / d shared
+    schur = Cg - np.einsum("kij,kil->jl", B, AiB)
     dof = max(n_obs - K * n_pose - n_glob + K * n_j + n_glob, 1)   # priors add their rows
     variance_factor = float(2 * cost / dof)
     cov_g = np.linalg.inv(schur) * variance_factor
@@ -380,6 +386,11 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     offsets_std[free] = std_g[1 + n_seg:].reshape(-1, 3) * scale * model.scale
     determined = tuple(model.segment_names[i] for i in range(n_seg)
                        if std_g[1 + i] < 0.5 * length_prior_rel_std)
+    # what the animal's own uncertainty does to a frame's pose: a pose fitted with the shared
+    # parameters off by dg moves by -A^-1 B dg, so its covariance gains A^-1 B cov_g B^T A^-T;
+    # averaged over the frames fitted (it is nearly a constant bias over a flight, which the
+    # filter's own covariance cannot know)
+    pose_var = np.einsum("kig,gh,kih->ki", AiB, cov_g, AiB).mean(0)          # (n_pose,)
 
     # ---- each camera's noise about the fitted animal
     res_px = np.linalg.norm(r, axis=-1) * S                           # (K, C, M) px
@@ -391,4 +402,5 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     return Personalisation(model=animal, lengths=phys_lengths, lengths_std=lengths_std,
                            offsets=offsets * animal.scale, offsets_std=offsets_std,
                            camera_sigma_px=camera_sigma, frames=frames, poses=q,
+                           pose_std=np.sqrt(np.clip(pose_var, 0, None)),
                            rms_whitened=rms, determined=determined, messages=messages)

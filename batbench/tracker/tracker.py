@@ -244,6 +244,17 @@ class Tracker:
             self.model = read_animal(animal, self.model)
             self.messages.append(f"bone lengths and marker offsets from {animal}")
 
+    @functools.cached_property
+    def _animal_var(self):
+        """Variances the personalised animal's uncertainty adds: angles ``(n_angle,)`` deg²
+        (body roll, pitch, yaw from the rotation vector's, then the joints) and markers
+        ``(n_marker, 3)`` m² (each offset's variance, spread evenly over the world axes)."""
+        p = self.personalisation
+        pose = np.degrees(p.pose_std) ** 2
+        angles = np.concatenate([pose[3:6], pose[6:]])
+        offsets = np.nan_to_num(p.offsets_std) ** 2
+        return angles, np.broadcast_to(offsets.mean(-1, keepdims=True), offsets.shape)
+
     def _personalise(self, *, required):
         """Estimate the animal's bones and markers from the observations (see personalise)."""
         from batbench.tracker.personalise import PersonalisationError, personalise
@@ -860,6 +871,43 @@ class Tracker:
             f"{n} {s:.2f} px" for n, s in zip(self.rig.names, result, strict=True)))
         return result
 
+    def follow_skin(self, ds=None) -> xr.Dataset:
+        """The track with each marker's skin drift added to its 3D (:mod:`batbench.tracker.skin`).
+
+        Parameters
+        ----------
+        ds : xarray.Dataset, optional
+            A track of this tracker (default :attr:`ds`; pass ``tracker.smoothed`` for the
+            smoothed one).
+
+        Returns
+        -------
+        xarray.Dataset
+            A copy whose ``marker_xyz`` follows each marker where two cameras see it and is
+            carried by the model plus the drift's estimate where they do not;
+            ``marker_xyz_std`` includes the drift's uncertainty; ``skin_drift`` holds the
+            drift (m, world axes) and the attribute ``skin_drift = 1`` says it was applied.
+        """
+        from batbench.tracker.skin import estimate_skin_drift
+
+        ds = (self.ds if ds is None else ds).copy(deep=True)
+        q = ds["q"].values
+        scale = ds["state_mean"].values[:, self.layout.scale_index] if self.layout.has_scale \
+            else None
+        drift = estimate_skin_drift(self.model, self.rig, q, ds["marker_xyz"].values,
+                                    self._obs[1], scale=scale)
+        ds["marker_xyz"] = ds["marker_xyz"] + drift.world
+        ds["marker_xyz_std"] = np.sqrt(ds["marker_xyz_std"] ** 2 + drift.world_var)
+        ds["skin_drift"] = ((schema.FRAME, schema.MARKER, schema.XYZ_AXIS), drift.world,
+                            {"long_name": "slow skin sliding of the marker about its "
+                                          "personalised offset (world axes)", "units": "m"})
+        ds["skin_drift_rate"] = (schema.MARKER, drift.rate_std,
+                                 {"long_name": "random-walk standard deviation of the skin "
+                                               "drift per frame (NaN: not estimated)",
+                                  "units": "m"})
+        ds.attrs["skin_drift"] = 1
+        return ds
+
     @contextlib.contextmanager
     def _blas_limits(self):
         # entering threadpoolctl costs ~1.7 ms: once per run(), not again for every step()
@@ -996,6 +1044,9 @@ class Tracker:
         a["q"][i] = g.mean[:n_q]
         a["q_std"][i] = np.sqrt(np.sum(g.chol_cov[:n_q] ** 2, axis=1))
         ang, ang_std, xyz, xyz_std = self._moments(g)
+        if self.personalisation is not None:       # the animal's uncertainty as well
+            ang_std = np.sqrt(ang_std**2 + self._animal_var[0])
+            xyz_std = np.sqrt(xyz_std**2 + self._animal_var[1])
         a["joint_angle"][i], a["joint_angle_std"][i] = ang, ang_std
         a["marker_xyz"][i], a["marker_xyz_std"][i] = xyz, xyz_std
         proj = self.rig.project(self.model.marker_positions(
