@@ -56,8 +56,10 @@ def test_wide_prior_nonlinear_measurement_converges_to_the_map():
 
 def test_bad_shapes():
     prior = Gaussian(np.zeros(2), np.eye(2))
-    with pytest.raises(InputError, match="same shape"):
+    with pytest.raises(InputError, match="do not fit"):
         iterated_update(prior, np.zeros(3), lambda x: x, np.ones(2))
+    with pytest.raises(InputError, match="do not fit"):
+        iterated_update(prior, np.zeros(3), lambda x: x, np.eye(2))
 
 
 def test_measured_leading_states_give_the_same_posterior():
@@ -85,3 +87,29 @@ def test_measured_leading_states_give_the_same_posterior():
     assert leading.log_likelihood == pytest.approx(full.log_likelihood, rel=1e-9)
     with pytest.raises(InputError, match="n_measured_states must be an integer"):
         iterated_update(prior, z, range_and_angles, std, n_measured_states=7)
+
+
+def test_correlated_noise_factor_equals_the_kalman_update():
+    """A full noise factor (correlated rows, one dropped) against the dense Kalman update."""
+    rng = np.random.default_rng(3)
+    n, m = 5, 8
+    A = rng.normal(size=(n, n))
+    prior = Gaussian.from_covariance(rng.normal(size=n), A @ A.T + np.eye(n))
+    H = rng.normal(size=(m, n))
+    G = rng.normal(size=(m, 3))
+    noise_cov = np.diag(rng.uniform(0.3, 1.0, m)) + G @ G.T          # shared errors
+    z = rng.normal(size=m)
+    z[5] = np.nan
+    res = iterated_update(prior, z, lambda x: x @ H.T, np.linalg.cholesky(noise_cov))
+    used = np.isfinite(z)
+    P, Hu, R = prior.covariance, H[used], noise_cov[np.ix_(used, used)]
+    S = Hu @ P @ Hu.T + R
+    K = np.linalg.solve(S, Hu @ P).T
+    innov = z[used] - Hu @ prior.mean
+    np.testing.assert_allclose(res.posterior.mean, prior.mean + K @ innov, rtol=1e-9)
+    np.testing.assert_allclose(res.posterior.covariance, P - K @ S @ K.T, rtol=1e-8, atol=1e-11)
+    assert res.nis == pytest.approx(innov @ np.linalg.solve(S, innov), rel=1e-9)
+    ll = -0.5 * (res.nis + np.linalg.slogdet(2 * np.pi * S)[1])
+    assert res.log_likelihood == pytest.approx(ll, rel=1e-9)
+    ukf = update(prior, z, lambda x: x @ H.T, np.linalg.cholesky(noise_cov))
+    np.testing.assert_allclose(res.posterior.mean, ukf.posterior.mean, rtol=1e-8)

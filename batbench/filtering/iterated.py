@@ -65,8 +65,10 @@ def iterated_update(prior: Gaussian, measurement, measurement_function, measurem
         NaN marks a missing row.
     measurement_function : callable
         Batched ``(n_sigma, n_x) -> (n_sigma, n_z)``.
-    measurement_std : (n_z,) array_like
-        Standard deviation of the additive noise of each row.
+    measurement_std : (n_z,) or (n_z, n_z) array_like
+        Standard deviation of the additive noise of each row, or a lower Cholesky factor of
+        its covariance (correlated noise: whitening is then a triangular solve with the
+        factor of the used rows).
     scheme : sigma-point scheme, optional
         Default :class:`ScaledUnscentedTransform`.
     mask : (n_z,) bool array_like, optional
@@ -92,13 +94,16 @@ def iterated_update(prior: Gaussian, measurement, measurement_function, measurem
     z = np.asarray(measurement, dtype=float)
     std = np.asarray(measurement_std, dtype=float)
     used = np.isfinite(z) if mask is None else np.asarray(mask, dtype=bool)
-    if z.shape != std.shape or z.shape != used.shape:
-        raise InputError(f"measurement, measurement_std and mask must have the same shape "
-                         f"(n_z,); got {z.shape}, {std.shape}, {used.shape}")
+    full = std.ndim == 2
+    if (std.shape != (z.size, z.size) if full else z.shape != std.shape) or \
+            z.shape != used.shape:
+        raise InputError(f"measurement (n_z,), measurement_std (n_z,) or (n_z, n_z) and mask "
+                         f"(n_z,) do not fit: {z.shape}, {std.shape}, {used.shape}")
     if not used.any():
         post = prior if constraint is None else constraint(prior)
         return IteratedUpdateResult(post, 0.0, 0.0, 0, 0)
-    if not (np.isfinite(z[used]).all() and (std[used] > 0).all()):
+    diag = np.diagonal(std) if full else std
+    if not (np.isfinite(z[used]).all() and (diag[used] > 0).all()):
         raise InputError("every used measurement row needs a finite value and a positive std")
     m0, S0 = prior.mean, prior.chol_cov
     n_state = m0.size
@@ -106,7 +111,21 @@ def iterated_update(prior: Gaussian, measurement, measurement_function, measurem
     if type(scheme) is not ScaledUnscentedTransform:
         k = n_state  # the reduced point set is the scaled unscented transform's
     prior_std = np.maximum(prior.std, 1e-300)
-    zu, su = z[used], std[used]
+    zu = z[used]
+    if full:      # the factor of the used rows' covariance, and whitening by solving with it
+        Lu = lower_factor_from_rows(std[used].T, step="iterated update: measurement noise")
+
+        def whiten(x):
+            return solve_triangular(Lu, x, lower=True)
+
+        log_noise = float(np.sum(np.log(np.abs(np.diag(Lu)))))
+    else:
+        su = std[used]
+
+        def whiten(x):
+            return x / (su[:, None] if x.ndim == 2 else su)
+
+        log_noise = float(np.sum(np.log(su)))
     current = prior
     iterations = 0
     while iterations < max_iterations:
@@ -124,8 +143,8 @@ def iterated_update(prior: Gaussian, measurement, measurement_function, measurem
         A = solve_triangular(current.chol_cov, tmp, lower=True, transpose=True)[:k].T
         b = z_bar - A @ current.mean[:k]
         # linear update of the PRIOR with z = A x[:k] + b + v, whitened by the noise std
-        Aw = A / su[:, None]
-        r = (zu - b - A @ m0[:k]) / su                                # whitened innovation
+        Aw = whiten(A)
+        r = whiten(zu - b - A @ m0[:k])                               # whitened innovation
         B = Aw @ S0[:k, :k]                                           # (n_z, k)
         R = np.linalg.qr(np.vstack([np.eye(k), B]), mode="r")         # I + B^T B = R^T R
         R = R * np.where(np.diag(R) < 0, -1.0, 1.0)[:, None]
@@ -144,6 +163,6 @@ def iterated_update(prior: Gaussian, measurement, measurement_function, measurem
         if moved < tolerance:
             break
     nis = float(r @ r - y @ y)
-    logdet = 2.0 * np.sum(np.log(np.abs(np.diag(R)))) + 2.0 * np.sum(np.log(su))
+    logdet = 2.0 * np.sum(np.log(np.abs(np.diag(R)))) + 2.0 * log_noise
     log_likelihood = -0.5 * (nis + logdet + zu.size * _LOG_2PI)
     return IteratedUpdateResult(current, nis, float(log_likelihood), int(zu.size), iterations)
