@@ -74,6 +74,10 @@ class Personalisation:
         Standard deviation of a frame's pose due to the animal's own uncertainty, averaged
         over the frames fitted: body position (m), body rotation vector (rad), joint angles
         (rad). The tracker adds it to the angles' uncertainty.
+    marker_sigma_3d : (n_marker,) ndarray
+        How far (m, sd per axis) each marker strays in 3D from the rigid personalised model
+        from frame to frame (skin sliding), beyond its triangulation's own noise; 0 where not
+        measurable. The tracker adds it as noise shared by all cameras of the marker.
     rms_whitened : float
         RMS whitened reprojection residual at the solution (per coordinate).
     determined : tuple of str
@@ -92,6 +96,7 @@ class Personalisation:
     frames: np.ndarray
     poses: np.ndarray
     pose_std: np.ndarray
+    marker_sigma_3d: np.ndarray
     rms_whitened: float
     determined: tuple[str, ...]
     messages: tuple[str, ...] = ()
@@ -264,6 +269,40 @@ class _Problem:
         return Jl, Jg
 
 
+def projection_jacobian(rig, xyz, step=1e-6):
+    """d(pixels)/d(point) ``(..., C, M, 2, 3)`` of points ``xyz (..., M, 3)`` (finite
+    differences, one batched projection)."""
+    probes = xyz[None] + step * np.eye(3)[:, *([None] * (xyz.ndim - 1)), :]
+    uv = rig.project(np.concatenate([xyz[None], probes]))            # (4, ..., C, M, 2)
+    return np.moveaxis((uv[1:] - uv[0]) / step, 0, -1)
+
+
+def _skin_sigma(model, rig, U, q, scale, lengths, offsets, camera_sigma):
+    """Per marker, the 3D scatter (m, per axis) about the fitted rigid animal beyond what its
+    triangulation's noise explains: ``E|tri - model|² = 3 s² + tr(C_tri)``, robust."""
+    from batbench.cameras import triangulate
+
+    xyz = model.marker_positions(q, lengths=lengths, scale=scale, offsets=offsets)  # (K, M, 3)
+    tri = triangulate(rig, U)
+    J = projection_jacobian(rig, xyz)                                 # (K, C, M, 2, 3)
+    seen = np.isfinite(U).all(-1)                                      # (K, C, M)
+    w = np.where(seen, 1.0 / np.nan_to_num(camera_sigma, nan=1.0)[None, :, None] ** 2, 0.0)
+    two = seen.sum(1) >= 2                                             # (K, M) triangulated
+    info = np.einsum("kcm,kcmai,kcmaj->kmij", w, np.nan_to_num(J), np.nan_to_num(J))
+    tri_var = np.full(two.shape, np.nan)                               # (K, M) m²
+    tri_var[two] = np.trace(np.linalg.inv(info[two]), axis1=-2, axis2=-1)
+    e2 = np.sum((tri - xyz) ** 2, -1)                                  # (K, M)
+    out = np.zeros(xyz.shape[1])
+    for j in range(xyz.shape[1]):
+        ok = np.isfinite(e2[:, j]) & np.isfinite(tri_var[:, j])
+        if ok.sum() < 10:
+            continue
+        e, v = e2[ok, j], tri_var[ok, j]
+        keep = e < 16 * np.median(e)                                   # gross ones out
+        out[j] = np.sqrt(max(np.mean(e[keep] - v[keep]) / 3, 0.0))
+    return out
+
+
 def _camera_noise(res_px, seen, keep_dof):
     """Per-camera 2D noise ``(C,)`` px from residual lengths ``(K, C, M)``: robust (residuals
     beyond four sigma left out), corrected for the parameters fitted (``keep_dof``)."""
@@ -397,10 +436,12 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     camera_sigma = _camera_noise(res_px, seen, 1.0 - (K * n_pose + n_glob) / max(
         n_obs, K * n_pose + n_glob + 1))
     rms = float(np.sqrt(np.mean(r[seen] ** 2)))
+    skin = _skin_sigma(model, rig, U, q, scale, lengths, offsets, camera_sigma)
     animal = replace(model, scale=model.scale * float(scale)).personalised(
         lengths=phys_lengths, marker_offsets=offsets)
     return Personalisation(model=animal, lengths=phys_lengths, lengths_std=lengths_std,
                            offsets=offsets * animal.scale, offsets_std=offsets_std,
                            camera_sigma_px=camera_sigma, frames=frames, poses=q,
                            pose_std=np.sqrt(np.clip(pose_var, 0, None)),
+                           marker_sigma_3d=skin,
                            rms_whitened=rms, determined=determined, messages=messages)

@@ -184,6 +184,7 @@ class Tracker:
             raise InputError(f"personalise must be False, True or 'auto', got {personalise!r}")
         self.messages: list[str] = []
         self.personalisation = None
+        self._skin_var = None        # (n_marker,) m²: 3D noise shared by a marker's cameras
         self.rig, self.fps = rig, float(fps)
         self.dt = 1.0 / self.fps
         self._use_animal(animal)
@@ -236,6 +237,7 @@ class Tracker:
 
         if isinstance(animal, Personalisation):
             self.personalisation, self.model = animal, animal.model
+            self._skin_var = animal.marker_sigma_3d ** 2
         elif hasattr(animal, "marker_positions"):
             self.model = animal
         else:
@@ -270,6 +272,7 @@ class Tracker:
             self.messages.append(f"not personalised: {exc}")
             return
         self.personalisation, self.model = p, p.model
+        self._skin_var = p.marker_sigma_3d ** 2
         self.messages.append(
             f"personalised on {p.frames.size} frames: bone lengths of "
             f"{', '.join(p.determined) or 'no bone'} determined by the recording (the others "
@@ -572,8 +575,10 @@ class Tracker:
             return False
         # restart only when the frame's own fit explains it far better than the filter does;
         # otherwise the filter has not lost the animal (the noise is off) and keeps its memory
-        used = np.isfinite(uv).all(-1)
-        filtered_rms = np.sqrt(np.nanmean(
+        used = np.isfinite(uv).all(-1) & np.isfinite(self._arrays["reprojection_error"][i])
+        if not used.any():
+            return False
+        filtered_rms = np.sqrt(np.mean(
             (self._arrays["reprojection_error"][i][used] / sig[used]) ** 2) / 2)
         if not fit.rms_whitened < 0.5 * filtered_rms:
             return False
@@ -677,6 +682,24 @@ class Tracker:
         self._stage = "predicted"
         return prior
 
+    def _skin_jacobian(self, i):
+        """``J s`` per camera and marker ``(C, M, 2, 3)`` px at the prediction of frame
+        position ``i``: how the marker's 3D skin noise (std ``s``) shows in each camera; None
+        without skin noise. Computed once per prediction."""
+        if self._skin_var is None or not np.any(self._skin_var > 0):
+            return None
+        cached = getattr(self, "_skin_cache", None)
+        prior = self._priors[i]
+        if cached is not None and cached[0] is prior:
+            return cached[1]
+        from batbench.tracker.personalise import projection_jacobian
+
+        xyz = self.model.marker_positions(prior.mean[self.layout.q],
+                                          scale=self.layout.scale_of(prior.mean))
+        J = projection_jacobian(self.rig, xyz) * np.sqrt(self._skin_var)[None, :, None, None]
+        self._skin_cache = (prior, J)
+        return J
+
     def _predicted_markers(self, prior):
         """Unscented mean ``(C, M, 2)`` and covariance ``(C, M, 2, 2)`` of the markers (px)."""
         # the points that move pose or size: the update evaluates the same ones (cached in _h)
@@ -713,6 +736,9 @@ class Tracker:
         # outlier gate against the prediction
         pred = self._arrays["predicted_uv"][i]
         cov = self._arrays["predicted_uv_cov"][i] + np.eye(2) * (sigma**2)[..., None, None]
+        skin = self._skin_jacobian(i)
+        if skin is not None:                   # the marker's 3D skin noise, as each camera sees it
+            cov = cov + np.einsum("cmai,cmbi->cmab", skin, skin)
         d = uv - pred
         seen = np.isfinite(d).all(-1)
         maha = np.full(seen.shape, np.nan)
@@ -745,6 +771,15 @@ class Tracker:
         prior = self._priors[i]
         z = uv.reshape(-1)
         noise = np.repeat(np.nan_to_num(sigma, nan=1.0).reshape(-1), 2)
+        skin = self._skin_jacobian(i)
+        if skin is not None:
+            # a marker's skin moves it in 3D, one error for all its cameras: rows of one marker
+            # are correlated, R = diag(sigma²) + G Gᵀ with G = J_m s_m per marker
+            C, M = skin.shape[:2]
+            G = np.zeros((C, M, 2, M, 3))
+            G[:, np.arange(M), :, np.arange(M), :] = np.moveaxis(skin, 1, 0)
+            G = G.reshape(C * M * 2, M * 3)
+            noise = np.linalg.cholesky(np.diag(noise**2) + G @ G.T)
         joint_std = np.sqrt(np.sum(prior.chol_cov[7:self.model.n_q] ** 2, axis=1))
         wide = self.config.iterate_above_deg > 0 and \
             np.degrees(joint_std.max()) > self.config.iterate_above_deg
@@ -821,29 +856,29 @@ class Tracker:
                        + "; ".join(new[:5]) + (" ..." if len(new) > 5 else ""))
         return self.ds
 
-    def calibrate_noise(self, n_frames=80, *, iterations=2):
-        """Match each camera's 2D noise to the filter's own innovations (covariance matching).
+    def calibrate_noise(self, n_frames=80, *, iterations=3):
+        """Scale the data's 2D noise until the filter's NIS per measurement is 1.
 
-        The bundle adjustment's residuals understate the noise the filter meets: each of its
-        frames fits the pose freely, and so soaks up part of a calibration's error and of the
-        skin's sliding, which the filter, held by its dynamics, cannot. So the first
-        ``n_frames`` are tracked, each camera's noise is set from the innovations of the
-        points used, ``E[|z - h|²] = tr(P_pred) + 2 sigma²`` (the largest 2% left out), and the
-        tracker is reset to before ``initialize()``; ``iterations`` times. Only the data's
-        points (imported or simulated) change; clicks and corrections keep their sigma.
+        The bundle adjustment's residuals give each camera's noise about the rigid animal,
+        and so their ratios; but each of its frames fits the pose freely, while the filter is
+        held by its dynamics and meets errors its pose cannot absorb (a calibration's, the
+        skin's), correlated across cameras. So the first ``n_frames`` are tracked and every
+        data point's sigma (and the skin's 3D noise) is scaled by the square root of the mean
+        NIS per measurement (frames above its 99th percentile left out), ``iterations``
+        times, and the tracker is reset to before ``initialize()``. Only the data's points
+        (imported or simulated) change; clicks and corrections keep their sigma.
 
         Returns
         -------
-        (n_camera,) ndarray
-            The noise per camera, pixels.
+        float
+            The overall factor applied to the sigmas.
         """
         if self._stage != "new":
             raise TrackerStateError("calibrate_noise() is for a tracker not yet initialised")
         _, _, sigma_obs, source = self._obs
-        imported = np.isin(source, _DATA_SOURCES)
+        data = np.isin(source, _DATA_SOURCES)
         n_messages = len(self.messages)
-        C = len(self.rig)
-        result = np.full(C, np.nan)
+        total = 1.0
         for _ in range(iterations):
             self.initialize()
             end = min(self._init_index + n_frames, self.n_frames)
@@ -851,25 +886,32 @@ class Tracker:
                      progress=False)
             a = self._arrays
             rows = slice(self._init_index + 1, end)
-            d = a["observed_uv"][rows] - a["predicted_uv"][rows]                # (F, C, M, 2)
-            used = np.isfinite(d).all(-1) & np.isin(a["observed_source"][rows], _DATA_SOURCES)
-            excess = (d**2).sum(-1) - np.trace(a["predicted_uv_cov"][rows], axis1=-2, axis2=-1)
-            for c in range(C):
-                e = excess[:, c][used[:, c]]
-                if e.size < 20:
-                    continue
-                e = np.sort(e)[: int(np.ceil(0.98 * e.size))]
-                result[c] = np.sqrt(max(e.mean() / 2, self.config.marker_sigma_px**2 / 4))
+            per = a["nis"][rows] / a["n_measurements"][rows]
+            per = per[np.isfinite(per)]
             self._clear_after(-1)
             self._index = self._init_index = None
             self._stage = "new"
-            for c in np.flatnonzero(np.isfinite(result)):
-                cam = imported[:, c]
-                sigma_obs[:, c][cam] = result[c]
+            if per.size < 5:
+                break
+            factor = float(np.mean(per[per <= np.percentile(per, 99)]))
+            factor = float(np.clip(factor, 0.05, 50.0))
+            sigma_obs[data] *= np.sqrt(factor)
+            if self._skin_var is not None:
+                self._skin_var = self._skin_var * factor
+            self._skin_cache = None
+            total *= np.sqrt(factor)
         del self.messages[n_messages:]
-        self.messages.append("2D noise per camera from the filter's innovations: " + ", ".join(
-            f"{n} {s:.2f} px" for n, s in zip(self.rig.names, result, strict=True)))
-        return result
+        cams = [np.nanmedian(sigma_obs[:, c][data[:, c]]) if data[:, c].any() else np.nan
+                for c in range(len(self.rig))]
+        self.messages.append("2D noise per camera matched to the filter's innovations: "
+                             + ", ".join(f"{n} {s:.2f} px"
+                                         for n, s in zip(self.rig.names, cams, strict=True)))
+        if self._skin_var is not None and np.any(self._skin_var > 0):
+            self.messages.append("skin sliding (3D, shared by a marker's cameras): median "
+                                 f"{1e3 * np.median(np.sqrt(self._skin_var)):.2f} mm, largest "
+                                 f"{1e3 * np.sqrt(self._skin_var.max()):.2f} mm ("
+                                 f"{self.model.marker_names[int(np.argmax(self._skin_var))]})")
+        return total
 
     def follow_skin(self, ds=None) -> xr.Dataset:
         """The track with each marker's skin drift added to its 3D (:mod:`batbench.tracker.skin`).
