@@ -992,16 +992,7 @@ class Tracker:
             return self.correct_at(frame, camera, marker, uv, sigma, snap=snap)
         if self._stage == "new":
             raise TrackerStateError("initialize() before correcting")
-        c = camera if isinstance(camera, int | np.integer) else self.rig.index(camera)
-        m = marker if isinstance(marker, int | np.integer) else self._marker_index(marker)
-        uv = np.asarray(uv, dtype=float)
-        cam = self.rig[int(c)]
-        if uv.shape != (2,) or not np.isfinite(uv).all() or not cam.in_image(uv[None])[0]:
-            raise InputError(f"correction of {self.model.marker_names[m]!r} in camera "
-                             f"{cam.name!r}: {uv} is not a point inside the "
-                             f"{cam.size[0]}x{cam.size[1]} image")
-        sigma = self.config.correction_sigma_px if sigma is None else float(sigma)
-        snapped = False
+        c, m, uv, sigma = self._checked_correction(camera, marker, uv, sigma)
         uv, snapped = self._snap(int(c), uv, snap)
         target = self._index + 1 if self._stage in ("predicted", "measured") else self._index
         self._corrections.append(_Correction(target, int(c), int(m), tuple(uv), sigma, snapped))
@@ -1013,6 +1004,19 @@ class Tracker:
             self._stage = "predicted"
         self.measure()
         return self.update()
+
+    def _checked_correction(self, camera, marker, uv, sigma):
+        """Camera and marker indices, the point and its sigma of a correction, validated."""
+        c = camera if isinstance(camera, int | np.integer) else self.rig.index(camera)
+        m = marker if isinstance(marker, int | np.integer) else self._marker_index(marker)
+        uv = np.asarray(uv, dtype=float)
+        cam = self.rig[int(c)]
+        if uv.shape != (2,) or not np.isfinite(uv).all() or not cam.in_image(uv[None])[0]:
+            raise InputError(f"correction of {self.model.marker_names[m]!r} in camera "
+                             f"{cam.name!r}: {uv} is not a point inside the "
+                             f"{cam.size[0]}x{cam.size[1]} image")
+        sigma = self.config.correction_sigma_px if sigma is None else float(sigma)
+        return int(c), int(m), uv, sigma
 
     def _snap(self, camera, uv, snap):
         if not snap:
@@ -1265,15 +1269,7 @@ class Tracker:
         if i == current:
             return self.correct(camera, marker, uv, sigma, snap=snap)
         if i > current:
-            c = camera if isinstance(camera, int | np.integer) else self.rig.index(camera)
-            m = marker if isinstance(marker, int | np.integer) else self._marker_index(marker)
-            uv = np.asarray(uv, dtype=float)
-            cam = self.rig[int(c)]
-            if uv.shape != (2,) or not np.isfinite(uv).all() or not cam.in_image(uv[None])[0]:
-                raise InputError(f"correction of {self.model.marker_names[m]!r} in camera "
-                                 f"{cam.name!r}: {uv} is not a point inside the "
-                                 f"{cam.size[0]}x{cam.size[1]} image")
-            sigma = self.config.correction_sigma_px if sigma is None else float(sigma)
+            c, m, uv, sigma = self._checked_correction(camera, marker, uv, sigma)
             uv, snapped = self.evidence.snap(self, int(c), uv, i) if snap else (uv, False)
             self._corrections.append(_Correction(i, int(c), int(m), tuple(uv), sigma, snapped))
             return None
