@@ -176,11 +176,14 @@ def personalise(model, rig, uv, sigma, *, joint_prior_mean, joint_prior_std, ava
             f"in two or more cameras; this recording has {chosen.size}: the model's own bone "
             "lengths and marker positions are used")
 
-    # ---- per frame: views that disagree dropped, then a start by the initial fit
+    # ---- per frame: views that disagree dropped, then a start by the initial fit. What
+    # "disagree" means is the recording's own epipolar scatter, not the sigma a points file
+    # happens to carry: a real calibration is pixels off (median DLT residuals of 1-4 px)
+    floor = _epipolar_sigma(rig, uv[chosen])
     messages, frames, starts, clean = [], [], [], []
     for f in tqdm(chosen, disable=not progress, desc="personalising: starting poses",
                   unit="frame"):
-        s = np.where(np.isfinite(sigma[f]), sigma[f], 1.0)
+        s = np.fmax(np.where(np.isfinite(sigma[f]), sigma[f], 1.0), floor)
         u, dropped = drop_inconsistent_clicks(rig, uv[f], s, model.marker_names,
                                               max_epipolar_sigma=max_epipolar_sigma)
         # the first frame tries six postures; the next ones two: the typical posture and the
@@ -267,6 +270,22 @@ class _Problem:
         rg = self.whitened(np.broadcast_to(P, (n_glob, *P.shape)), gp)
         Jg = ((rg - r0).reshape(n_glob, K, -1) / step).transpose(1, 2, 0)
         return Jl, Jg
+
+
+def _epipolar_sigma(rig, uv):
+    """Per-point noise ``(px)`` the recording's own epipolar distances imply: a robust scale of
+    the distances between each point and the epipolar lines of its other views, whose sd is
+    about sqrt(2) times a point's (both views err)."""
+    from batbench.tracker.initialize import _epipolar_excess
+
+    d = []
+    for frame_uv in uv:
+        _, dist = _epipolar_excess(rig, frame_uv, np.ones(frame_uv.shape[:2]), 0.0)
+        d.append(dist[np.isfinite(dist)])
+    d = np.concatenate(d) if d else np.zeros(0)
+    if d.size < 20:
+        return 0.0
+    return float(np.median(d) / 0.6745 / np.sqrt(2))      # |N(0, 2 s^2)| has median 0.6745 s√2
 
 
 def projection_jacobian(rig, xyz, step=1e-6):

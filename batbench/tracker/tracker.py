@@ -224,9 +224,8 @@ class Tracker:
         self._pending = None        # measurements of the frame being processed
         self.smoothed: xr.Dataset | None = None
         self._blas_depth = 0
-        if self.config.noise_from_data and (self.personalisation is not None or
-                                            animal is not None):
-            # the animal is known: what the filter still misses is the noise; learn it too
+        if self.config.noise_from_data and (personalise or animal is not None):
+            # learning the animal from the recording (or given it): learn the noise as well
             self.calibrate_noise()
 
     def _use_animal(self, animal):
@@ -265,7 +264,8 @@ class Tracker:
         try:
             p = personalise(self.model, self.rig, uv, sigma, available=self._available,
                             joint_prior_mean=self._joint_prior[0],
-                            joint_prior_std=self._joint_prior[1])
+                            joint_prior_std=self._joint_prior[1],
+                            min_markers=min(6, int(self._available.sum())))
         except PersonalisationError as exc:
             if required:
                 raise
