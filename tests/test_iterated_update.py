@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kalman_oracle import kalman_filter
 
 from batbench.errors import InputError
 from batbench.filtering import Gaussian, ScaledUnscentedTransform, iterated_update, update
@@ -90,7 +91,7 @@ def test_measured_leading_states_give_the_same_posterior():
 
 
 def test_correlated_noise_factor_equals_the_kalman_update():
-    """A full noise factor (correlated rows, one dropped) against the dense Kalman update."""
+    """A full noise factor (correlated rows, one dropped) against the dense Kalman oracle."""
     rng = np.random.default_rng(3)
     n, m = 5, 8
     A = rng.normal(size=(n, n))
@@ -101,15 +102,12 @@ def test_correlated_noise_factor_equals_the_kalman_update():
     z = rng.normal(size=m)
     z[5] = np.nan
     res = iterated_update(prior, z, lambda x: x @ H.T, np.linalg.cholesky(noise_cov))
-    used = np.isfinite(z)
-    P, Hu, R = prior.covariance, H[used], noise_cov[np.ix_(used, used)]
-    S = Hu @ P @ Hu.T + R
-    K = np.linalg.solve(S, Hu @ P).T
-    innov = z[used] - Hu @ prior.mean
-    np.testing.assert_allclose(res.posterior.mean, prior.mean + K @ innov, rtol=1e-9)
-    np.testing.assert_allclose(res.posterior.covariance, P - K @ S @ K.T, rtol=1e-8, atol=1e-11)
-    assert res.nis == pytest.approx(innov @ np.linalg.solve(S, innov), rel=1e-9)
-    ll = -0.5 * (res.nis + np.linalg.slogdet(2 * np.pi * S)[1])
-    assert res.log_likelihood == pytest.approx(ll, rel=1e-9)
+    exact = kalman_filter(prior.mean, prior.covariance, np.eye(n), np.zeros((n, n)), H,
+                          noise_cov, z[None])
+    np.testing.assert_allclose(res.posterior.mean, exact.post_means[0], rtol=1e-9)
+    np.testing.assert_allclose(res.posterior.covariance, exact.post_covs[0], rtol=1e-8,
+                               atol=1e-11)
+    assert res.nis == pytest.approx(exact.nis[0], rel=1e-9)
+    assert res.log_likelihood == pytest.approx(exact.log_likelihood[0], rel=1e-9)
     ukf = update(prior, z, lambda x: x @ H.T, np.linalg.cholesky(noise_cov))
     np.testing.assert_allclose(res.posterior.mean, ukf.posterior.mean, rtol=1e-8)
