@@ -19,9 +19,10 @@ every frame (it holds joints that no marker sees).
 
 Why a bundle adjustment and not an EM in the manner of ACM (Monsees et al. 2022): marker mode
 already has the 2D points, the problem is a plain sparse least-squares problem whose Jacobian
-has one dense block per frame plus the shared columns, and SciPy's trust-region solver with a
-sparsity pattern solves it in seconds; the Schur complement of the Gauss–Newton Hessian over
-the frames then gives the standard deviations of the shared parameters directly.
+has one dense block per frame plus the shared columns, and Levenberg–Marquardt on the Schur
+complement over the frames solves it in seconds (SciPy's sparse trust-region solver took
+minutes on the same problem); the same Schur complement of the Gauss–Newton Hessian then gives
+the standard deviations of the shared parameters directly.
 
 The reprojection residuals at the solution also give each camera's 2D noise (a robust,
 degrees-of-freedom-corrected RMS), which the tracker uses instead of an assumed 0.5 px: it
@@ -367,21 +368,27 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
         return (rho.sum() + (((P - p_prior_mean) / p_prior_std) ** 2).sum()
                 + ((g / g_prior_std) ** 2).sum()) / 2
 
+    def normal_equations(P, g, r):
+        """IRLS Gauss-Newton blocks: per frame ``A (K, n_pose, n_pose)``, coupling
+        ``B (K, n_pose, n_glob)``, shared ``Cg``, and the right-hand sides ``bl``, ``bg``."""
+        Jl, Jg = prob.jacobians(P, g, r)
+        _, wt = robust(r)
+        W = np.repeat(wt, 2, axis=-1).reshape(K, -1)                       # (K, C*M*2)
+        rf = r.reshape(K, -1)
+        A = np.einsum("kri,kr,krj->kij", Jl, W, Jl)
+        A[:, np.arange(n_pose), np.arange(n_pose)] += 1 / p_prior_std**2
+        B = np.einsum("kri,kr,krj->kij", Jl, W, Jg)
+        Cg = np.einsum("kri,kr,krj->ij", Jg, W, Jg) + np.diag(1 / g_prior_std**2)
+        bl = -np.einsum("kri,kr,kr->ki", Jl, W, rf) - (P - p_prior_mean) / p_prior_std**2
+        bg = -np.einsum("kri,kr,kr->i", Jg, W, rf) - g / g_prior_std**2
+        return A, B, Cg, bl, bg
+
     def solve(P, g):
         r = prob.whitened(P, g)
         cost = total_cost(P, g, r)
         lam = 1e-3
         for _ in range(max_iterations):
-            Jl, Jg = prob.jacobians(P, g, r)
-            _, wt = robust(r)
-            W = np.repeat(wt, 2, axis=-1).reshape(K, -1)                   # (K, C*M*2)
-            rf = r.reshape(K, -1)
-            A = np.einsum("kri,kr,krj->kij", Jl, W, Jl)
-            A[:, np.arange(n_pose), np.arange(n_pose)] += 1 / p_prior_std**2
-            B = np.einsum("kri,kr,krj->kij", Jl, W, Jg)
-            Cg = np.einsum("kri,kr,krj->ij", Jg, W, Jg) + np.diag(1 / g_prior_std**2)
-            bl = -np.einsum("kri,kr,kr->ki", Jl, W, rf) - (P - p_prior_mean) / p_prior_std**2
-            bg = -np.einsum("kri,kr,kr->i", Jg, W, rf) - g / g_prior_std**2
+            A, B, Cg, bl, bg = normal_equations(P, g, r)
             improved = False
             for _ in range(8):
                 Ad = A.copy()                       # Levenberg-Marquardt: damp the diagonal
@@ -412,24 +419,20 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     P, g, r, cost = solve(P, g)
     seen = np.isfinite(U).all(-1)
     n_obs = 2 * int(seen.sum())
-    camera_sigma = _camera_noise(np.linalg.norm(r, axis=-1) * S, seen,
-                                 1.0 - (K * n_pose + n_glob) / max(n_obs, K * n_pose + n_glob + 1))
+    keep_dof = 1.0 - (K * n_pose + n_glob) / max(n_obs, K * n_pose + n_glob + 1)
+    camera_sigma = _camera_noise(np.linalg.norm(r, axis=-1) * S, seen, keep_dof)
     if np.isfinite(camera_sigma).all():
         S = np.broadcast_to(camera_sigma[None, :, None], S.shape)
         prob = _Problem(model, rig, U, S, q_ref, size, free)
         P, g, r, cost = solve(P, g)
 
     # ---- standard deviations of the shared parameters: the Schur complement at the solution
-    Jl, Jg = prob.jacobians(P, g, r)
-    _, wt = robust(r)
-    W = np.repeat(wt, 2, axis=-1).reshape(K, -1)
-    A = np.einsum("kri,kr,krj->kij", Jl, W, Jl)
-    A[:, np.arange(n_pose), np.arange(n_pose)] += 1 / p_prior_std**2
-    B = np.einsum("kri,kr,krj->kij", Jl, W, Jg)
-    Cg = np.einsum("kri,kr,krj->ij", Jg, W, Jg) + np.diag(1 / g_prior_std**2)
+    A, B, Cg, _, _ = normal_equations(P, g, r)
     AiB = np.linalg.solve(A, B)                                       # d pose / d shared
     schur = Cg - np.einsum("kij,kil->jl", B, AiB)
-    dof = max(n_obs - K * n_pose - n_glob + K * n_j + n_glob, 1)   # priors add their rows
+    # residual rows minus parameters; the priors' rows (K n_j joints, n_glob shared) cancel
+    # all but the frames' six free body parameters
+    dof = max(n_obs - 6 * K, 1)
     variance_factor = float(2 * cost / dof)
     cov_g = np.linalg.inv(schur) * variance_factor
     std_g = np.sqrt(np.clip(np.diag(cov_g), 0, None))
@@ -452,8 +455,7 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
 
     # ---- each camera's noise about the fitted animal
     res_px = np.linalg.norm(r, axis=-1) * S                           # (K, C, M) px
-    camera_sigma = _camera_noise(res_px, seen, 1.0 - (K * n_pose + n_glob) / max(
-        n_obs, K * n_pose + n_glob + 1))
+    camera_sigma = _camera_noise(res_px, seen, keep_dof)
     rms = float(np.sqrt(np.mean(r[seen] ** 2)))
     skin = _skin_sigma(model, rig, U, q, scale, lengths, offsets, camera_sigma)
     animal = replace(model, scale=model.scale * float(scale)).personalised(
