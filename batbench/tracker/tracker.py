@@ -500,15 +500,9 @@ class Tracker:
         self._init_clicked = clicked
         if clicks is None or not again:
             self._given_clicks = (index, uv.copy(), sig.copy())   # before corrections: undo()
-        for c in self._corrections:        # corrections made at the initial frame
-            if c.frame == index:
-                uv[c.camera, c.marker], sig[c.camera, c.marker] = c.uv, c.sigma
-        fit = fit_initial_pose(self.model, self.rig, uv, sig,
-                               estimate_scale=self.config.estimate_scale,
-                               joint_prior_mean=self._joint_prior[0],
-                               joint_prior_std=self._joint_prior[1], q_guess=q_guess,
-                               allow_unobserved=self.config.allow_unobserved or not clicked,
-                               available=self._available, inconsistent="drop")
+        self._apply_corrections(index, uv, sig)       # corrections made at the initial frame
+        fit = self._fit_pose(uv, sig, q_guess=q_guess,
+                             allow_unobserved=self.config.allow_unobserved or not clicked)
         for d in fit.dropped:
             self.messages.append(f"frame {int(self._obs[0][index])}: dropped the view of {d}")
         self._last_fit, self._init_clicks = fit, (index, uv, sig)
@@ -526,6 +520,22 @@ class Tracker:
         self._write_posterior(index, posterior, uv)
         self._stage = "updated"
         return fit
+
+    def _apply_corrections(self, index, uv, sig):
+        """Put the corrections of frame position ``index`` into ``uv`` and ``sig`` (in place)."""
+        for c in self._corrections:
+            if c.frame == index:
+                uv[c.camera, c.marker], sig[c.camera, c.marker] = c.uv, c.sigma
+
+    def _fit_pose(self, uv, sig, *, allow_unobserved, q_guess=None):
+        """The initial fit (eq. 2-6) of one frame's points with this tracker's model and prior;
+        epipolar-inconsistent views dropped, markers the recording lacks left to the prior."""
+        return fit_initial_pose(self.model, self.rig, uv, sig,
+                                estimate_scale=self.config.estimate_scale,
+                                joint_prior_mean=self._joint_prior[0],
+                                joint_prior_std=self._joint_prior[1], q_guess=q_guess,
+                                allow_unobserved=allow_unobserved, available=self._available,
+                                inconsistent="drop")
 
     def _state_from_fit(self, fit) -> Gaussian:
         """Filter state of a pose fit: its covariance (eq. 6), rates at their prior spread."""
@@ -556,21 +566,12 @@ class Tracker:
         smoother treats the frames before and after as separate pieces. Returns False when the
         frame cannot be fitted (too few markers), and the filter goes on as it was.
         """
-        from batbench.tracker.initialize import InitializationError
-
         _, obs_uv, obs_sigma, _ = self._obs
         uv = obs_uv[i].copy()
         sig = np.where(np.isfinite(obs_sigma[i]), obs_sigma[i], self.config.marker_sigma_px)
-        for c in self._corrections:
-            if c.frame == i:
-                uv[c.camera, c.marker], sig[c.camera, c.marker] = c.uv, c.sigma
+        self._apply_corrections(i, uv, sig)
         try:
-            fit = fit_initial_pose(self.model, self.rig, uv, sig,
-                                   estimate_scale=self.config.estimate_scale,
-                                   joint_prior_mean=self._joint_prior[0],
-                                   joint_prior_std=self._joint_prior[1],
-                                   allow_unobserved=True, available=self._available,
-                                   inconsistent="drop")
+            fit = self._fit_pose(uv, sig, allow_unobserved=True)
         except InitializationError:
             return False
         # restart only when the frame's own fit explains it far better than the filter does;
