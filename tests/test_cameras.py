@@ -330,3 +330,23 @@ def test_pickle_keeps_cameras_frozen_and_equal():
     np.testing.assert_array_equal(back[2].rvec, [0.1, 0.2, 0.3])
     xyz = points_in_view(rng, 5)
     np.testing.assert_array_equal(back.project(xyz), rig.project(xyz))
+
+
+def test_projection_jacobian_equals_the_pinhole_derivative():
+    """Without distortion, u = K (R X + t) / z: d uv / d X = [f/z, 0, -f x/z²] R per row."""
+    from batbench.cameras import projection_jacobian
+
+    rng = np.random.default_rng(8)
+    rig = random_rig(rng, 3, n_dist=0)
+    xyz = points_in_view(rng, 5)
+    J = projection_jacobian(rig, xyz)                                  # (C, M, 2, 3)
+    assert J.shape == (3, 5, 2, 3)
+    for c, cam in enumerate(rig):
+        x = xyz @ cam.R.T + cam.t                                      # camera frame
+        for m in range(5):
+            X, Y, Z = x[m]
+            d = np.array([[1 / Z, 0, -X / Z**2], [0, 1 / Z, -Y / Z**2]])
+            expected = cam.K[:2, :2] @ d @ cam.R
+            np.testing.assert_allclose(J[c, m], expected, rtol=1e-4, atol=1e-3)
+    # batched over leading axes: the same numbers
+    np.testing.assert_allclose(projection_jacobian(rig, xyz[None])[0], J)

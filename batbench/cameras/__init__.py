@@ -22,6 +22,7 @@ from batbench.cameras.dlt import (
 from batbench.cameras.geometry import (
     epipolar_line,
     fundamental_matrix,
+    projection_jacobian,
     reprojection_error,
     triangulate,
 )
@@ -43,6 +44,7 @@ __all__ = [
     "pixel_convention_matrix",
     "pixels_from_opencv",
     "pixels_to_opencv",
+    "projection_jacobian",
     "projection_to_dlt",
     "reprojection_error",
     "triangulate",

@@ -12,7 +12,8 @@ import numpy as np
 from batbench.cameras.camera import Camera, CameraRig, _apply_K
 from batbench.errors import InputError
 
-__all__ = ["triangulate", "reprojection_error", "fundamental_matrix", "epipolar_line"]
+__all__ = ["triangulate", "reprojection_error", "fundamental_matrix", "epipolar_line",
+           "projection_jacobian"]
 
 
 def _check_uv(rig: CameraRig, uv) -> np.ndarray:
@@ -150,3 +151,11 @@ def epipolar_line(cam_a: Camera, cam_b: Camera, uv_a) -> np.ndarray:
     line = h @ fundamental_matrix(cam_a, cam_b).T
     return line / np.linalg.norm(line[..., :2], axis=-1, keepdims=True)
 
+
+def projection_jacobian(rig, xyz, step=1e-6):
+    """d(pixels)/d(point) ``(..., C, M, 2, 3)`` px/m of points ``xyz (..., M, 3)`` in every
+    camera of ``rig``: forward differences, one batched projection (distortion included)."""
+    xyz = np.asarray(xyz, dtype=float)
+    probes = xyz[None] + step * np.eye(3)[:, *([None] * (xyz.ndim - 1)), :]
+    uv = rig.project(np.concatenate([xyz[None], probes]))            # (4, ..., C, M, 2)
+    return np.moveaxis((uv[1:] - uv[0]) / step, 0, -1)

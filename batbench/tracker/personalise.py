@@ -37,6 +37,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from tqdm.auto import tqdm
 
+from batbench.cameras import projection_jacobian, triangulate
 from batbench.errors import InputError
 from batbench.model.rotations import quat_multiply, rotvec_to_quat
 from batbench.tracker.initialize import (
@@ -289,19 +290,9 @@ def _epipolar_sigma(rig, uv):
     return float(np.median(d) / 0.6745 / np.sqrt(2))      # |N(0, 2 s^2)| has median 0.6745 s√2
 
 
-def projection_jacobian(rig, xyz, step=1e-6):
-    """d(pixels)/d(point) ``(..., C, M, 2, 3)`` of points ``xyz (..., M, 3)`` (finite
-    differences, one batched projection)."""
-    probes = xyz[None] + step * np.eye(3)[:, *([None] * (xyz.ndim - 1)), :]
-    uv = rig.project(np.concatenate([xyz[None], probes]))            # (4, ..., C, M, 2)
-    return np.moveaxis((uv[1:] - uv[0]) / step, 0, -1)
-
-
 def _skin_sigma(model, rig, U, q, scale, lengths, offsets, camera_sigma):
     """Per marker, the 3D scatter (m, per axis) about the fitted rigid animal beyond what its
     triangulation's noise explains: ``E|tri - model|² = 3 s² + tr(C_tri)``, robust."""
-    from batbench.cameras import triangulate
-
     xyz = model.marker_positions(q, lengths=lengths, scale=scale, offsets=offsets)  # (K, M, 3)
     tri = triangulate(rig, U)
     J = projection_jacobian(rig, xyz)                                 # (K, C, M, 2, 3)

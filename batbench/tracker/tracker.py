@@ -20,6 +20,7 @@ from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from batbench import schema
+from batbench.cameras import projection_jacobian
 from batbench.errors import InputError
 from batbench.features import mahalanobis_squared_2x2
 from batbench.filtering import (
@@ -693,8 +694,6 @@ class Tracker:
         prior = self._priors[i]
         if cached is not None and cached[0] is prior:
             return cached[1]
-        from batbench.tracker.personalise import projection_jacobian
-
         xyz = self.model.marker_positions(prior.mean[self.layout.q],
                                           scale=self.layout.scale_of(prior.mean))
         J = projection_jacobian(self.rig, xyz) * np.sqrt(self._skin_var)[None, :, None, None]
