@@ -156,6 +156,9 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
                         "file per camera in the calibration's camera order")
     p.add_argument("--likelihood-threshold", type=float, default=0.6, metavar="P",
                    help="with --dlc: points below this likelihood are missing (default 0.6)")
+    p.add_argument("--individual", metavar="NAME",
+                   help="with --dlc: the animal to track in multi-animal DeepLabCut/SLEAP files "
+                        "(its name in the files: DLC individual, SLEAP track)")
     p.add_argument("--calibration", metavar="CALIBRATION",
                    help="DLT coefficients (11 x C) with --points; with --dlc any calibration, "
                         "recognised by content: calibration.toml (aniposelib/Pose2Sim), OpenCV "
@@ -220,6 +223,8 @@ def _track(args: argparse.Namespace) -> int:
     _check_track_outputs(args)
     model = load(args.model)
     config = TrackerConfig(allow_unobserved=args.allow_unobserved, prior=args.prior)
+    if args.individual is not None and not args.dlc:
+        raise InputError("--individual picks an animal in --dlc files; there are none")
     if args.dlc:
         tracker = _markerless_tracker(args, model, config)
     elif args.points:
@@ -339,6 +344,7 @@ def _markerless_tracker(args: argparse.Namespace, model, config):
           f"{cal.pixel_convention}")
     rec = load_markerless_recording(args.dlc, cal.rig, marker_map=args.marker_map, fps=args.fps,
                                     threshold=args.likelihood_threshold,
+                                    individual=args.individual,
                                     valid_markers=model.marker_names,
                                     segments=model.segment_labels)
     sm = rec.sigma_map

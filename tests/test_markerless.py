@@ -197,3 +197,83 @@ def test_likelihood_sigma_benchmark_fast_version(monkeypatch, capsys, tmp_path):
     assert bench.main(["--frames", "60", "--figure", str(tmp_path / "f.png")]) == 0
     out = capsys.readouterr().out
     assert "mean |error|" in out and (tmp_path / "f.png").stat().st_size > 10_000
+
+
+def write_slp(path, tracks: dict, names):
+    """A SLEAP ``.slp`` written by sleap-io: one PredictedInstance per track and frame.
+
+    ``tracks`` maps a track name to ``(uv (frame, keypoint, 2), score (frame, keypoint))``;
+    a frame whose points are all NaN gets no instance (as SLEAP leaves it).
+    """
+    import sleap_io as sio
+
+    skeleton = sio.Skeleton(list(names))
+    track_objs = {name: sio.Track(name) for name in tracks}
+    video = sio.Video(filename=str(path.with_suffix(".mp4")), backend=None, open_backend=False)
+    n_frames = next(iter(tracks.values()))[0].shape[0]
+    frames = []
+    for f in range(n_frames):
+        instances = [sio.PredictedInstance.from_numpy(points_data=uv[f], point_scores=score[f],
+                                                      score=1.0, skeleton=skeleton,
+                                                      track=track_objs[name])
+                     for name, (uv, score) in tracks.items() if np.isfinite(uv[f]).any()]
+        frames.append(sio.LabeledFrame(video=video, frame_idx=f, instances=instances))
+    sio.Labels(labeled_frames=frames, videos=[video], skeletons=[skeleton],
+               tracks=list(track_objs.values())).save(str(path))
+    return path
+
+
+@pytest.fixture(scope="module")
+def slp_files(flight, tmp_path_factory):
+    """One two-animal SLEAP .slp per camera: ``bat`` is the flight, ``other`` a second bat
+    40 px to the side; the first 30 frames only, to keep sleap-io's writing short."""
+    d = tmp_path_factory.mktemp("slp")
+    n = 30
+    files = []
+    for c in range(len(flight["rig"])):
+        uv, lik = flight["noisy"][:n, c], flight["lik"][:n, c]
+        files.append(write_slp(d / f"cam{c}.slp", {"other": (uv + 40.0, lik[:, ::-1]),
+                                                   "bat": (uv, lik)}, flight["names"]))
+    write_calibration(flight["rig"], d / "calibration.toml")
+    return d, files, n
+
+
+def test_sleap_slp_written_by_sleap_io_one_animal_of_two(flight, slp_files):
+    d, files, n = slp_files
+    pts = read_markerless_points(files[2], individual="bat")
+    assert pts.source_software == "SLEAP" and pts.names == tuple(flight["names"])
+    # .slp stores float32 pixels: equal to 1e-4 px at these coordinates
+    np.testing.assert_allclose(pts.uv, flight["noisy"][:n, 2], atol=1e-3)
+    np.testing.assert_allclose(pts.likelihood, flight["lik"][:n, 2], atol=1e-6)
+    other = read_markerless_points(files[2], individual="other")
+    np.testing.assert_allclose(other.uv, flight["noisy"][:n, 2] + 40.0, atol=1e-3)
+    with pytest.raises(FormatError, match=r"cam2\.slp: 2 individuals.*--individual"):
+        read_markerless_points(files[2])
+    with pytest.raises(FormatError, match=r"cam2\.slp: no individual 'bat3'.*'bat'"):
+        read_markerless_points(files[2], individual="bat3")
+    damaged = d / "damaged.slp"
+    damaged.write_bytes(files[2].read_bytes()[:5000])
+    with pytest.raises(FormatError, match=r"damaged\.slp"):
+        read_markerless_points(damaged)
+
+
+def test_track_cli_individual_from_multi_animal_slp(flight, slp_files, tmp_path, capsys):
+    d, files, n = slp_files
+    out = tmp_path / "r.nc"
+    args = ["track", "--dlc", *map(str, files), "--calibration", str(d / "calibration.toml"),
+            "--fps", "500", "--no-personalise", "--quiet", "--out", str(out)]
+    assert main(args) == 2
+    assert "--individual" in capsys.readouterr().err
+    assert main([*args, "--individual", "bat"]) == 0
+    ds = open_track(out)
+    assert ds.sizes["frame"] == n and int(ds.q.notnull().all("dof").sum()) >= n - 1
+    obs = ds["observed_uv"].sel(marker=flight["names"]).transpose(
+        "frame", "camera", "marker", "uv_axis").values
+    keep = flight["lik"][:n] >= 0.6
+    seen = np.isfinite(obs).all(-1)           # the tracker may reject a few outliers
+    assert not np.any(seen & ~keep) and seen.sum() > 0.9 * keep.sum()
+    # the points of "bat", not of "other" (40 px away)
+    np.testing.assert_allclose(obs[seen], flight["noisy"][:n][seen], atol=1e-3)
+    assert main(["track", "--points", "x.csv", "--individual", "bat", "--out",
+                 str(tmp_path / "p.nc")]) == 2
+    assert "--individual" in capsys.readouterr().err

@@ -130,7 +130,8 @@ def read_markerless_points(path, *, individual: str | None = None) -> Markerless
     if individual is None:
         if len(individuals) != 1:
             raise FormatError(f"{path}: {len(individuals)} individuals {individuals}; say which "
-                              "bat to track (individual=...)")
+                              "bat to track (batbench track --individual NAME, or "
+                              "individual=NAME)")
         individual = individuals[0]
     elif individual not in individuals:
         raise FormatError(f"{path}: no individual {individual!r}; the file has {individuals}")
