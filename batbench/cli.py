@@ -160,10 +160,10 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --dlc: the animal to track in multi-animal DeepLabCut/SLEAP files "
                         "(its name in the files: DLC individual, SLEAP track)")
     p.add_argument("--calibration", metavar="CALIBRATION",
-                   help="DLT coefficients (11 x C) with --points; with --dlc any calibration, "
-                        "recognised by content: calibration.toml (aniposelib/Pose2Sim), OpenCV "
-                        "YAML/XML, Argus *-dlt-coefficients.csv or easyWand DLT (+ --profile "
-                        "or --size)")
+                   help="the cameras, for --points or --dlc: any calibration, recognised by "
+                        "content: calibration.toml (aniposelib/Pose2Sim), OpenCV YAML/XML, "
+                        "Argus *-dlt-coefficients.csv or easyWand/DLTdv DLT (+ --profile or "
+                        "--size)")
     p.add_argument("--profile", metavar="PROFILE.txt", help="easyWand camera profile")
     p.add_argument("--marker-map", metavar="MAP.toml", help="landmark -> model marker names")
     p.add_argument("--fps", type=float, metavar="F", help="frame rate of the points file")
@@ -231,7 +231,8 @@ def _track(args: argparse.Namespace) -> int:
         if args.sequence:
             raise InputError("give either a SEQUENCE folder or --points, not both")
         if not args.calibration:
-            raise InputError("--points needs --calibration (the DLT coefficient CSV)")
+            raise InputError("--points needs --calibration (DLT coefficients, "
+                             "calibration.toml, OpenCV YAML/XML or Argus DLT)")
         if args.fps is None:
             raise InputError("--points needs --fps: a DLTdv points file does not store the "
                              "frame rate, and the motion model needs it (e.g. --fps 500)")

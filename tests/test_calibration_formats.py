@@ -220,3 +220,59 @@ def test_aniposelib_loads_our_calibration_in_order_and_projects_like_us(tmp_path
     for c, project in enumerate(projectors):
         np.testing.assert_allclose(project(xyz), ours[c], atol=1e-6)
     np.testing.assert_allclose(read_calibration(path).project(xyz), ours, atol=1e-9)
+
+
+# ------------------------------------------------------------------------------ --points
+@pytest.mark.parametrize("kind", ["calibration.toml", "opencv-yaml", "argus-dlt"])
+def test_dltdv_points_with_any_calibration(tmp_path, kind):
+    """DLTdv points (bottom-left, 1-based, as clicked on the distorted image) with each
+    non-DLT calibration: the observations are the true OpenCV pixels and the rig projects
+    like the cameras that made them."""
+    from batbench.io import load_dltdv_recording, write_dltdv_points
+
+    dist = None if kind == "argus-dlt" else [-0.08, 0.02, 0.0006, -0.0003, 0.0]
+    rig = make_rig(dist=dist)
+    xyz = cloud(60, seed=5).reshape(12, 5, 3)
+    uv = rig.project(xyz)                                               # (F, C, M, 2)
+    names = [f"pt{k + 1}" for k in range(5)]
+    points = tmp_path / "xypts.csv"
+    write_dltdv_points(points, names, uv, origin="bottom-left", index_base=1,
+                       image_height=SIZE[1], axis_labels="XY")
+    if kind == "calibration.toml":
+        cal = tmp_path / "calibration.toml"
+        write_calibration(rig, cal)
+    elif kind == "opencv-yaml":
+        cal = tmp_path / "rig.yml"
+        write_opencv_calibration(rig, cal)
+    else:
+        fit = cloud(400, seed=6)
+        fuv = rig.project(fit)
+        coefs = np.stack([fit_dlt(fit, argus_pixels(fuv[c], SIZE[1])) for c in range(len(rig))])
+        cal = tmp_path / "w-dlt-coefficients.csv"
+        write_dlt_coefficients(cal, coefs)
+    rec = load_dltdv_recording(points, cal, fps=500, size=SIZE if kind == "argus-dlt" else None)
+    got = rec.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
+    np.testing.assert_allclose(got, uv, atol=2e-6)                      # %.6f in the CSV
+    test = cloud(50, seed=7)
+    np.testing.assert_allclose(rec.rig.project(test), rig.project(test), atol=1e-5)
+    assert rec.observations.attrs["calibration_format"] == kind
+    assert (rec.dlt_coefficients is None) == (dist is not None)
+
+
+def test_dltdv_points_with_other_calibration_errors(tmp_path):
+    from batbench.io import load_dltdv_recording, write_dltdv_points
+
+    rig = make_rig()
+    cal = tmp_path / "calibration.toml"
+    write_calibration(rig, cal)
+    points = tmp_path / "xypts.csv"
+    write_dltdv_points(points, ["a"], np.full((3, 2, 1, 2), 100.0), origin="top-left")
+    (tmp_path / "profile.txt").write_text("1 1000 1280 800 639.5 399.5 1 0 0 0 0 0\n")
+    with pytest.raises(CalibrationError, match=r"calibration\.toml.*--profile profile\.txt"):
+        load_dltdv_recording(points, cal, profile=tmp_path / "profile.txt",
+                             origin="top-left")
+    with pytest.raises(CalibrationError, match=r"calibration\.toml.*1280, 800.*--size 640 480"):
+        load_dltdv_recording(points, cal, size=(640, 480), origin="top-left")
+    # two cameras' columns for a three-camera calibration
+    with pytest.raises(FormatError, match=r"xypts\.csv: 4 columns do not fit 3 camera"):
+        load_dltdv_recording(points, cal, origin="top-left")

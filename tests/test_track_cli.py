@@ -172,3 +172,22 @@ def test_track_twelve_markers_and_a_custom_body_marker(sequence, dltdv_files, tm
     bad.write_text('[markers]\npt1 = { segment = "wing", name = "x" }\n')
     assert main([*args[:8], str(bad), *args[9:], "--out", str(again)]) == 2
     assert "segment 'wing'" in capsys.readouterr().err
+
+
+def test_track_points_with_calibration_toml(sequence, dltdv_files, tmp_path):
+    """--points takes the sequence's own calibration.toml (recognised by content): the same
+    observations and the same track as the sequence in markers mode."""
+    d = dltdv_files
+    cal = sequence.path / "calibration.toml"
+    rec = load_dltdv_recording(d / "xypts.csv", cal, marker_map=d / "map.toml", fps=1000)
+    want = sequence.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
+    got = rec.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
+    np.testing.assert_allclose(got, want, atol=2e-6)          # %.6f in the CSV
+    assert rec.observations.attrs["calibration_format"] == "calibration.toml"
+    out = tmp_path / "toml.nc"
+    assert main(["track", "--points", str(d / "xypts.csv"), "--calibration", str(cal),
+                 "--marker-map", str(d / "map.toml"), "--fps", "1000", "--out", str(out),
+                 "--quiet", "--no-personalise"]) == 0
+    a = open_track(out)
+    truth = sequence.truth.joint_angle.values[20:, 3:]
+    assert np.sqrt(np.nanmean((a.joint_angle.values[20:, 3:] - truth) ** 2)) < 2.0

@@ -38,12 +38,14 @@ class Recording:
     Attributes
     ----------
     rig : CameraRig
-        Cameras decomposed from the DLT coefficients (OpenCV pixels, undistorted).
+        Cameras decomposed from the DLT coefficients (OpenCV pixels, undistorted), or those
+        of the calibration file.
     observations : xarray.Dataset
         Observations Dataset (``frame`` = 0-based row of the points file; ``marker`` = the
         model markers the map assigned, or the file's landmark names without a map).
-    dlt_coefficients : (n_camera, 11) ndarray
-        The coefficients re-expressed for OpenCV pixels.
+    dlt_coefficients : (n_camera, 11) ndarray or None
+        The coefficients re-expressed for OpenCV pixels (None for a calibration with lens
+        distortion that is not a DLT: no DLT stands for it).
     landmarks : tuple of str
         The points file's landmark names behind each ``marker``, in the same order.
     origin : str
@@ -55,7 +57,7 @@ class Recording:
 
     rig: CameraRig
     observations: object
-    dlt_coefficients: np.ndarray
+    dlt_coefficients: np.ndarray | None
     landmarks: tuple[str, ...]
     origin: str
     custom_markers: tuple = ()
@@ -76,10 +78,16 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
     points : path
         DLTdv ``xypts.csv`` (``ptN_camM_X/_Y`` or ``name_camM_U/_V`` headers).
     calibration : path
-        DLT coefficient CSV (11 rows, one column per camera).
+        Any calibration :func:`batbench.io.calibration_formats.read_any_calibration`
+        recognises: easyWand/DLTdv DLT coefficients (11 rows, one column per camera; fitted
+        in the points' convention), Argus ``*-dlt-coefficients.csv``, aniposelib/Pose2Sim
+        ``calibration.toml`` or OpenCV FileStorage YAML/XML. For the last three the points
+        are converted from ``origin``/``index_base`` to OpenCV pixels and kept as clicked
+        (distorted): the rig carries the calibration's own distortion.
     profile : path, optional
         easyWand camera profile (``camIdx f W H cx cy AR r2 r4 t1 t2 r6``): image sizes and the
-        lens distortion to remove.
+        lens distortion to remove (DLT calibrations only; Argus: sizes and distortion as
+        :func:`batbench.io.argus.read_argus_calibration` attaches it).
     marker_map : path, optional
         TOML ``[markers]`` table mapping landmark names to model marker names; landmarks it does
         not name are dropped. Without it the landmarks keep their own names.
@@ -98,7 +106,26 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
         The model's segment labels, to check the map's custom markers against.
     sigma_px : float
         Standard deviation given to every digitised point, px.
+
+    Raises
+    ------
+    CalibrationError
+        Naming the file: as the calibration's reader does; a ``profile`` with a TOML or OpenCV
+        calibration (they hold their own intrinsics); a ``size`` that contradicts the
+        calibration's image sizes.
+    FormatError
+        Naming the points file: columns that do not fit the calibration's camera count, or a
+        marker map that keeps none of its landmarks.
     """
+    from batbench.io.calibration_formats import detect_calibration_format
+
+    fmt = detect_calibration_format(calibration)
+    if fmt != "easywand-dlt":
+        return _load_points_with_rig(points, calibration, fmt, profile=profile,
+                                     marker_map=marker_map, fps=fps, origin=origin,
+                                     index_base=index_base, size=size,
+                                     valid_markers=valid_markers, segments=segments,
+                                     sigma_px=sigma_px)
     coefs = read_dlt_coefficients(calibration)
     n_cam = coefs.shape[0]
     profiles = read_easywand_profile(profile) if profile is not None else None
@@ -125,7 +152,54 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
     cameras = tuple(dlt_to_camera(coefs_cv[c], sizes[c], name=f"cam{c + 1}", origin="top-left",
                                   index_base=0) for c in range(n_cam))
     rig = CameraRig(cameras)
-    landmarks = list(pts.names)
+    return _recording(points, pts.names, uv, rig, coefs_cv, marker_map=marker_map, fps=fps,
+                      origin=origin, index_base=index_base, valid_markers=valid_markers,
+                      segments=segments, sigma_px=sigma_px, undistorted=profiles is not None)
+
+
+def _load_points_with_rig(points, calibration, fmt: str, *, profile, marker_map, fps, origin,
+                          index_base, size, valid_markers, segments, sigma_px) -> Recording:
+    """:func:`load_dltdv_recording` with a calibration other than easyWand/DLTdv coefficients.
+
+    The points are converted from the file's convention to OpenCV pixels with the
+    calibration's image heights and kept as clicked: the rig's own distortion models them.
+    ``Recording.dlt_coefficients`` is None unless every camera is distortion-free (a DLT
+    cannot stand for a distorting camera).
+    """
+    from batbench.cameras import camera_to_dlt
+    from batbench.io.calibration_formats import read_any_calibration
+
+    if profile is not None and fmt in ("calibration.toml", "opencv-yaml"):
+        raise CalibrationError(f"{calibration}: a {fmt} calibration holds each camera's "
+                               f"intrinsics and distortion; --profile {Path(profile).name} is "
+                               "for DLT coefficient files only: leave it out")
+    cal = read_any_calibration(calibration, profile=profile, size=size)
+    rig = cal.rig
+    sizes = [tuple(int(v) for v in cam.size) for cam in rig]
+    if size is not None and any(s != tuple(int(v) for v in size) for s in sizes):
+        raise CalibrationError(f"{calibration}: its cameras' image sizes are {sizes}, not the "
+                               f"--size {size[0]} {size[1]} given; leave --size out")
+    heights = np.array([h for _, h in sizes], dtype=float)
+    pts = read_dltdv_points(points, n_cameras=len(rig), origin=origin, index_base=index_base,
+                            image_height=heights if origin == "bottom-left" else None)
+    coefs = None
+    if not any(np.any(np.asarray(cam.dist) != 0) for cam in rig):
+        try:
+            coefs = np.stack([camera_to_dlt(cam) for cam in rig])
+        except CalibrationError:    # the world origin in a focal plane: no DLT, none needed
+            coefs = None
+    return _recording(points, pts.names, pts.uv, rig, coefs, marker_map=marker_map, fps=fps,
+                      origin=origin, index_base=index_base, valid_markers=valid_markers,
+                      segments=segments, sigma_px=sigma_px, undistorted=0,
+                      calibration_format=cal.format,
+                      calibration_pixel_convention=cal.pixel_convention)
+
+
+def _recording(points, names, uv, rig, coefs, *, marker_map, fps, origin, index_base,
+               valid_markers, segments, sigma_px, undistorted, **attrs) -> Recording:
+    """The Recording of points ``uv (frame, camera, landmark, 2)`` (OpenCV pixels) named
+    ``names``, after the marker map."""
+    landmarks = list(names)
     if marker_map is not None:
         mapping = read_marker_map(marker_map, valid_markers=valid_markers,
                                   point_names=landmarks, segments=segments)
@@ -138,7 +212,7 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
         markers, custom = landmarks, ()
     if not markers:
         raise FormatError(f"{marker_map}: the marker map assigns none of the landmarks "
-                          f"{pts.names}")
+                          f"{tuple(names)}")
     seen = np.isfinite(uv).all(-1)
     frames = np.arange(uv.shape[0])
     obs = schema.observations_dataset(
@@ -147,6 +221,6 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
         frames=frames, fps=float(fps) if fps else 1.0, cameras=rig.names, markers=markers,
         title=f"imported from {Path(points).name}", source_file=str(Path(points).name),
         pixel_convention_of_file=f"origin {origin}, first pixel centre {index_base}",
-        undistorted=int(profiles is not None))
-    return Recording(rig=rig, observations=obs, dlt_coefficients=coefs_cv,
+        undistorted=int(undistorted), **attrs)
+    return Recording(rig=rig, observations=obs, dlt_coefficients=coefs,
                      landmarks=tuple(landmarks), origin=origin, custom_markers=custom)
