@@ -80,6 +80,130 @@ def test_cine_truncated_wrong_depth_and_not_cine_are_named_errors(tmp_path):
         open_frames(other)
 
 
+def test_cine_8bit_monochrome_read_by_hand_as_pycine_cannot(tmp_path):
+    from pycine.raw import read_frames
+
+    frames = samples(4, 8, seed=3)
+    path = tmp_path / "cam8.cine"
+    write_cine(path, frames, real_bpp=8, bit_count=8)
+    cine = CineFrames(path)
+    assert cine.bit_depth == 8 and cine.colour == "mono"
+    for k in [3, 0, 2]:
+        np.testing.assert_array_equal(cine.read_raw(k), frames[k])
+        np.testing.assert_array_equal(cine.read(k), frames[k].astype(np.uint8))
+    with pytest.raises(ValueError):              # why it is read by hand: pycine reads 16-bit
+        next(read_frames(str(path))[0])
+    wrong = tmp_path / "wrong8.cine"             # 8-bit words, header says 7 bits
+    write_cine(wrong, frames, real_bpp=7, bit_count=8)
+    with pytest.raises(SequenceError, match=r"wrong8\.cine.*RealBPP = 7"):
+        CineFrames(wrong)
+
+
+def colour_scene(n, bits, seed=0):
+    """``(n, H, W, 3)`` RGB frames: smooth ramps (so bilinear demosaicking is exact inside) with
+    red and blue far apart (so a swapped Bayer pattern shows)."""
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    top = (1 << bits) - 1
+    out = []
+    for k in range(n):
+        r = 0.9 * top * (0.3 + 0.6 * xx / W) * (1 - 0.05 * k)
+        g = 0.5 * top * (0.2 + 0.7 * yy / H)
+        b = 0.1 * top * (0.5 + 0.4 * (xx + yy) / (W + H))
+        out.append(np.stack([r, g, b], axis=-1))
+    return np.round(np.array(out)).astype(np.uint16)
+
+
+def mosaic(rgb, pattern):
+    """The Bayer mosaic of ``rgb (..., H, W, 3)`` whose top-left 2 x 2 is ``pattern``."""
+    out = np.zeros(rgb.shape[:-1], dtype=rgb.dtype)
+    for (dy, dx), colour in zip([(0, 0), (0, 1), (1, 0), (1, 1)], pattern, strict=True):
+        out[..., dy::2, dx::2] = rgb[..., dy::2, dx::2, "rgb".index(colour)]
+    return out
+
+
+def luminance(rgb):
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+@pytest.mark.parametrize(("cfa", "pattern"), [(3, "gbrg"), (4, "rggb")])
+def test_cine_bayer_mosaic_demosaicked_to_luminance(tmp_path, cfa, pattern):
+    from pycine.raw import read_frames
+
+    scene = colour_scene(3, 12)
+    raw = mosaic(scene, pattern)
+    path = tmp_path / "colour.cine"
+    write_cine(path, raw, real_bpp=12, compression=2, cfa=cfa)
+    cine = CineFrames(path)
+    assert cine.colour == f"bayer-{pattern}" and cine.bit_depth == 12
+    oracle = np.stack(list(read_frames(str(path))[0]))     # pycine reads the mosaic itself
+    np.testing.assert_array_equal(oracle, raw)
+    other = {"gbrg": "rggb", "rggb": "gbrg"}[pattern]
+    for k in range(3):
+        np.testing.assert_array_equal(cine.read_raw(k), raw[k])
+        want = to_8bit(luminance(scene[k]), 12, "x").astype(int)
+        got = cine.read(k).astype(int)
+        inner = (slice(2, -2), slice(2, -2))
+        assert np.max(np.abs(got[inner] - want[inner])) <= 1
+        # the other pattern's reading is far off: the CFA code decides the colours
+        swapped = to_8bit(cv2.cvtColor(raw[k], getattr(
+            cv2, {"gbrg": "COLOR_BayerGR2GRAY", "rggb": "COLOR_BayerBG2GRAY"}[other])), 12, "x")
+        assert np.median(np.abs(swapped[inner].astype(int) - want[inner])) > 10
+
+
+@pytest.mark.parametrize(("bits", "bit_count"), [(8, 24), (12, 48)])
+def test_cine_interpolated_colour_rgb(tmp_path, bits, bit_count):
+    scene = colour_scene(3, bits)
+    path = tmp_path / "rgb.cine"
+    write_cine(path, scene, real_bpp=bits, bit_count=bit_count)
+    cine = CineFrames(path)
+    assert cine.colour == "rgb" and cine.bit_depth == bits
+    for k in [2, 0]:
+        np.testing.assert_array_equal(cine.read_raw(k), scene[k])
+        np.testing.assert_array_equal(cine.read(k), to_8bit(luminance(scene[k]), bits, "x"))
+
+
+def test_cine_time_block_gives_the_timestamps(tmp_path):
+    fps, first = 4000, -4
+    trigger = 1_790_000_000.5
+    # the camera's own clock: 1/fps steps and a few tens of ns of jitter
+    jitter = np.array([0, 3e-8, -2e-8, 5e-8, 0, -4e-8, 1e-8])
+    times = (first + np.arange(7)) / fps + jitter
+    exposures = np.full(7, 200e-6)
+    path = tmp_path / "timed.cine"
+    write_cine(path, samples(7, 12), fps=fps, first_image_no=first, times=times,
+               exposures=exposures, trigger_time=trigger)
+    cine = CineFrames(path)
+    assert cine.timestamps_source == "file"
+    # TIME64 resolution is 2**-32 s (0.23 ns)
+    np.testing.assert_allclose(cine.timestamps(), (first + np.arange(7)) / fps + jitter,
+                               atol=1e-9)
+    np.testing.assert_allclose(cine.exposures, exposures, atol=1e-9)
+    plain = tmp_path / "plain.cine"
+    write_cine(plain, samples(7, 12), fps=fps, first_image_no=first)
+    assert CineFrames(plain).timestamps_source == "frame rate"
+    assert CineFrames(plain).exposures is None
+    back = tmp_path / "back.cine"
+    write_cine(back, samples(7, 12), fps=fps, times=times[[0, 1, 2, 4, 3, 5, 6]])
+    with pytest.raises(SequenceError, match=r"back\.cine.*not increasing.*image 3"):
+        CineFrames(back)
+    damaged = bytearray(path.read_bytes())
+    struct_at = 44 + 40 + 12432                   # the first tagged block's size word
+    damaged[struct_at:struct_at + 4] = (10 ** 6).to_bytes(4, "little")
+    (tmp_path / "damaged.cine").write_bytes(bytes(damaged))
+    with pytest.raises(SequenceError, match=r"damaged\.cine.*tagged block"):
+        CineFrames(tmp_path / "damaged.cine")
+
+
+def test_cine_unsupported_pixel_formats_are_named_errors(tmp_path):
+    frames = samples(2, 12)
+    write_cine(tmp_path / "jpeg.cine", frames, compression=1)
+    with pytest.raises(SequenceError, match=r"jpeg\.cine.*Compression 1"):
+        CineFrames(tmp_path / "jpeg.cine")
+    write_cine(tmp_path / "vri.cine", frames, compression=2, cfa=1)
+    with pytest.raises(SequenceError, match=r"vri\.cine.*CFA code 1"):
+        CineFrames(tmp_path / "vri.cine")
+
+
 # ------------------------------------------------------------------------------ MRAW
 @pytest.mark.parametrize("bits", [8, 16])
 def test_mraw_written_by_pymraw(tmp_path, bits):

@@ -29,7 +29,8 @@ import numpy as np
 
 from batbench.errors import SequenceError
 
-__all__ = ["CineFrames", "MrawFrames", "OffsetFrames", "HIGHSPEED_SUFFIXES", "to_8bit"]
+__all__ = ["CineFrames", "MrawFrames", "OffsetFrames", "HIGHSPEED_SUFFIXES", "to_8bit",
+           "check_bit_depth"]
 
 HIGHSPEED_SUFFIXES = (".cine", ".cih", ".cihx")
 
@@ -51,13 +52,18 @@ def to_8bit(raw: np.ndarray, bit_depth: int, path) -> np.ndarray:
     SequenceError
         A sample above ``2**bit_depth - 1``: the declared depth is wrong.
     """
+    check_bit_depth(raw, bit_depth, path)
+    return np.ascontiguousarray((raw >> (bit_depth - 8)).astype(np.uint8))
+
+
+def check_bit_depth(raw: np.ndarray, bit_depth: int, path) -> None:
+    """Raise :class:`SequenceError` naming ``path`` if a sample exceeds ``2**bit_depth - 1``."""
     top = int(raw.max()) if raw.size else 0
     if top > (1 << bit_depth) - 1:
         raise SequenceError(f"{path}: a sample of {top} does not fit the file's declared "
                             f"{bit_depth}-bit depth (max {(1 << bit_depth) - 1}): the header's "
                             "bit depth is wrong; fix it (e.g. the camera software's export) "
                             "rather than letting batbench clip")
-    return np.ascontiguousarray((raw >> (bit_depth - 8)).astype(np.uint8))
 
 
 class _RawFrames:
@@ -114,21 +120,54 @@ class _RawFrames:
 # --------------------------------------------------------------------------------------------
 
 
+_CFA_PATTERNS = {3: "gbrg", 4: "rggb"}
+"""Phantom ``SETUP.CFA`` codes of Bayer sensors (CFA_BAYER "gb/rg", CFA_BAYERFLIP "rg/gb"),
+as the 2 x 2 pattern of the image's top-left corner once read top row first (pycine's
+reading, ``pycine.color``)."""
+
+_OPENCV_BAYER_TO_GRAY = {"gbrg": "COLOR_BayerGR2GRAY", "rggb": "COLOR_BayerBG2GRAY"}
+"""OpenCV names Bayer patterns by the second row's second and third pixels: its ``BayerGR``
+is the GBRG mosaic and ``BayerBG`` RGGB (checked in the tests on a mosaicked colour image)."""
+
+_TIME_ONLY_BLOCK, _EXPOSURE_ONLY_BLOCK, _RANGE_DATA_BLOCK = 1002, 1003, 1004
+"""Tagged-information block types of a cine (Vision Research, "Cine file format"). Its TIME64
+is uint32 fractions of 2**-32 s then uint32 seconds since 1970: one uint64 of 2**-32 s."""
+
+
+
 class CineFrames(_RawFrames):
     """Lazy random access to a Phantom ``.cine`` file (header and image offsets by ``pycine``).
 
-    The header, setup and image-offset table are read once with ``pycine.file.read_header``;
-    each frame is then read at its offset and converted by ``pycine.raw.create_raw_array``
-    (which applies the file's black and white levels, unpacks 10-bit packed data and flips
-    Phantom's bottom-up rows), so a frame comes back as pycine gives it. The effective depth
-    is the setup's ``RealBPP`` (12 for packed 10-bit files: pycine linearises them to 12 bits).
+    The header, setup and image-offset table are read once with ``pycine.file.read_header``.
+    16-bit and packed 10-bit monochrome frames (and 16-bit Bayer mosaics) are converted by
+    ``pycine.raw.create_raw_array``, which applies the file's black and white levels, unpacks
+    10-bit data and flips Phantom's bottom-up rows, so such a frame comes back as pycine gives
+    it. pycine cannot read 8-bit, 8-bit Bayer or interpolated-colour (24/48-bit BGR) images;
+    those are read here the same way by hand (``uint8``/``uint16`` words, rows flipped, BGR
+    reversed to RGB, the same black/white-level map). The effective depth is the setup's
+    ``RealBPP`` (12 for packed 10-bit files: pycine linearises them to 12 bits).
+
+    **Colour** (``colour`` attribute): ``"mono"``; ``"bayer-gbrg"``/``"bayer-rggb"`` — an
+    uninterpolated sensor mosaic (header ``Compression = 2``, ``SETUP.CFA`` 3 or 4), whose
+    ``read_raw`` is the mosaic and ``read`` its luminance, demosaicked by OpenCV
+    (``0.299 R + 0.587 G + 0.114 B``, bilinear); ``"rgb"`` — interpolated colour, ``read_raw``
+    ``(H, W, 3)`` RGB and ``read`` the same luminance. The bit-depth rule applies to the
+    luminance after the raw samples were checked against the depth.
+
+    **Timestamps**: when the file has the tagged "time only" block (one TIME64 per image),
+    :meth:`timestamps` gives those, in seconds from the header's ``TriggerTime``
+    (``timestamps_source == "file"``); otherwise they come from the frame rate and frame
+    numbers (``"frame rate"``). The "exposure only" block gives :attr:`exposures` (s), else
+    None. (pycine reads neither block; they are walked here from the end of the setup to the
+    image-offset table, as the format documents.)
 
     Raises
     ------
     SequenceError
-        Naming the file: missing, not a cine (no ``CI`` signature), no images, a colour or
-        8-bit file (pycine reads 16-bit and packed-10-bit monochrome), a bit depth outside
-        8..16, or truncated (an image offset or image beyond the end of the file).
+        Naming the file: missing, not a cine (no ``CI`` signature), no images, a pixel format
+        outside those above (JPEG-compressed, packed colour, an unknown CFA), a bit depth
+        outside 8..16 or above the container, a damaged tagged block, or truncated (an image
+        offset or image beyond the end of the file).
     """
 
     def __init__(self, path):
@@ -153,24 +192,94 @@ class CineFrames(_RawFrames):
         if self.n_frames <= 0:
             raise SequenceError(f"{self.path}: the cine holds no images")
         self.size = (int(bmi.biWidth), abs(int(bmi.biHeight)))
-        if int(bmi.biBitCount) == 8 or int(bmi.biBitCount) == 24 or int(bmi.biBitCount) == 48:
-            raise SequenceError(f"{self.path}: {bmi.biBitCount}-bit pixels (8-bit or colour): "
-                                "pycine reads 16-bit and packed 10-bit monochrome cines; "
-                                "export the cine as 16-bit monochrome")
-        self.bit_depth = 12 if bmi.biCompression else int(setup.RealBPP)
-        if not 8 <= self.bit_depth <= 16:
+        self._packed = bool(bmi.biCompression)
+        bit_count = int(bmi.biBitCount)
+        self.colour = self._colour(int(cfh.Compression), bit_count, int(setup.CFA))
+        self.bit_depth = 12 if self._packed else int(setup.RealBPP)
+        container = 12 if self._packed else (8 if bit_count in (8, 24) else 16)
+        if not 8 <= self.bit_depth <= container:
             raise SequenceError(f"{self.path}: setup RealBPP = {setup.RealBPP}, not a bit "
-                                "depth in 8..16")
+                                f"depth in 8..{container} for its {bit_count}-bit pixels")
         self.fps = float(setup.FrameRate)
         self.first_frame_number = int(cfh.FirstImageNo)
         self._offsets = np.asarray(header["pImage"], dtype=np.int64)
-        frame_bytes = self.size[0] * self.size[1] * (10 if bmi.biCompression else 16) // 8
-        last_end = int(self._offsets.max()) + 8 + frame_bytes
+        self._frame_bytes = (self.size[0] * self.size[1] * 10 // 8 if self._packed
+                             else self.size[0] * self.size[1] * bit_count // 8)
+        last_end = int(self._offsets.max()) + 8 + self._frame_bytes
         if last_end > file_size:
             raise SequenceError(f"{self.path}: truncated cine: its last image ends at byte "
                                 f"{last_end} but the file has {file_size} bytes (an "
                                 "interrupted copy or download?)")
+        self._times, self.exposures = self._tagged_blocks(cfh, setup)
         self._check_ends()
+
+    def _colour(self, compression: int, bit_count: int, cfa: int) -> str:
+        if self._packed:
+            if compression == 0:
+                return "mono"
+        elif compression == 0 and bit_count in (8, 16):
+            # Compression 0 ("CC_RGB") with one sample a pixel is grey, whatever the sensor
+            return "mono"
+        elif compression == 0 and bit_count in (24, 48):
+            return "rgb"
+        elif compression == 2 and bit_count in (8, 16) and cfa in _CFA_PATTERNS:
+            return "bayer-" + _CFA_PATTERNS[cfa]
+        raise SequenceError(f"{self.path}: a cine with Compression {compression}, "
+                            f"{bit_count}-bit pixels and CFA code {cfa}: batbench reads "
+                            "monochrome (8/16-bit, packed 10-bit), Bayer mosaics (CFA 3, 4; "
+                            "8/16-bit) and interpolated colour (24/48-bit); re-save the cine "
+                            "uncompressed from the Phantom software")
+
+    def _tagged_blocks(self, cfh, setup) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The image times (s from the trigger) and exposures (s) of the tagged blocks."""
+        pos = int(cfh.OffSetup) + int(setup.Length)
+        end = int(cfh.OffImageOffsets)
+        times = exposures = None
+        with open(self.path, "rb") as f:
+            while pos + 8 <= end:
+                f.seek(pos)
+                size, kind, _reserved = struct.unpack("<IHH", f.read(8))
+                if size < 8 or pos + size > end:
+                    raise SequenceError(f"{self.path}: a damaged tagged block at byte {pos} "
+                                        f"(size {size}, type {kind}) runs past the image-offset "
+                                        f"table at byte {end}")
+                if kind == _RANGE_DATA_BLOCK:       # the format: stop reading blocks here
+                    break
+                if kind in (_TIME_ONLY_BLOCK, _EXPOSURE_ONLY_BLOCK):
+                    word = "<u8" if kind == _TIME_ONLY_BLOCK else "<u4"
+                    data = np.frombuffer(f.read(size - 8), dtype=word)
+                    if data.size < self.n_frames:
+                        raise SequenceError(f"{self.path}: the tagged block of type {kind} "
+                                            f"holds {data.size} values for {self.n_frames} "
+                                            "images")
+                    data = data[:self.n_frames]
+                    if kind == _TIME_ONLY_BLOCK:
+                        # a TIME64 read as one integer is the time in units of 2**-32 s:
+                        # subtract as integers (float seconds since 1970 keep only 0.2 us)
+                        trigger = (int(cfh.TriggerTime.seconds) << 32) + \
+                            int(cfh.TriggerTime.fractions)
+                        times = (data.astype(np.int64) - np.int64(trigger)) / 2.0 ** 32
+                    else:
+                        exposures = data.astype(float) / 2.0 ** 32
+                pos += size
+        if times is not None and np.any(np.diff(times) <= 0):
+            k = int(np.argmax(np.diff(times) <= 0))
+            raise SequenceError(f"{self.path}: the image times are not increasing (image {k} "
+                                f"at {times[k]:.9f} s, image {k + 1} at {times[k + 1]:.9f} s): "
+                                "a damaged time block")
+        return times, exposures
+
+    @property
+    def timestamps_source(self) -> str:
+        """``"file"`` (the cine's time block) or ``"frame rate"``."""
+        return "file" if self._times is not None else "frame rate"
+
+    def timestamps(self) -> np.ndarray:
+        """``(n_frames,)`` seconds from the trigger: the file's image times where it has them,
+        else from the recorded frame rate and frame numbers."""
+        if self._times is not None:
+            return self._times.copy()
+        return super().timestamps()
 
     def _raw(self, index: int) -> np.ndarray:
         from pycine.raw import create_raw_array
@@ -181,19 +290,49 @@ class CineFrames(_RawFrames):
             f.seek(annotation_size - 8, 1)
             image_size = struct.unpack("<I", f.read(4))[0]
             data = f.read(image_size)
-        if len(data) != image_size:
+        if len(data) != image_size or image_size < self._frame_bytes:
             raise SequenceError(f"{self.path}: frame {index} is truncated ({len(data)} of "
-                                f"{image_size} bytes)")
-        if not self._header["bitmapinfoheader"].biCompression:
-            # pycine maps [BlackLevel, WhiteLevel] with np.interp, which clamps: a sample above
-            # the white level would be clipped silently, so check the samples themselves first
-            top = int(np.frombuffer(data, dtype="<u2").max())
-            white = int(self._header["setup"].WhiteLevel)
-            if top > white:
-                raise SequenceError(f"{self.path}: frame {index} has a sample of {top} above "
-                                    f"the file's white level {white} (RealBPP "
-                                    f"{self.bit_depth}): the header's bit depth is wrong")
-        return np.ascontiguousarray(create_raw_array(data, self._header))
+                                f"{max(image_size, self._frame_bytes)} bytes)")
+        if self._packed:
+            return np.ascontiguousarray(create_raw_array(data, self._header))
+        setup = self._header["setup"]
+        word = "<u2" if int(self._header["bitmapinfoheader"].biBitCount) in (16, 48) else "u1"
+        samples = np.frombuffer(data[:self._frame_bytes], dtype=word)
+        # pycine maps [BlackLevel, WhiteLevel] with np.interp, which clamps: a sample above
+        # the white level would be clipped silently, so check the samples themselves first
+        top = int(samples.max())
+        white = int(setup.WhiteLevel)
+        if top > white:
+            raise SequenceError(f"{self.path}: frame {index} has a sample of {top} above "
+                                f"the file's white level {white} (RealBPP "
+                                f"{self.bit_depth}): the header's bit depth is wrong")
+        if word == "<u2" and self.colour != "rgb":
+            return np.ascontiguousarray(create_raw_array(data[:self._frame_bytes], self._header))
+        # what pycine does for 16-bit monochrome, for the layouts it cannot read
+        w, h = self.size
+        shape = (h, w, 3) if self.colour == "rgb" else (h, w)
+        raw = samples.reshape(shape)[::-1]
+        if self.colour == "rgb":
+            raw = raw[..., ::-1]                                  # stored BGR
+        raw = np.interp(raw, [int(setup.BlackLevel), white],
+                        [0, 2 ** self.bit_depth - 1]).astype(np.uint16)
+        return np.ascontiguousarray(raw)
+
+    def read(self, index: int) -> np.ndarray:
+        """Frame ``index`` (0-based) as ``(H, W)`` uint8: luminance for colour files, then the
+        module's bit-depth rule."""
+        raw = self.read_raw(index)
+        if self.colour == "mono":
+            return to_8bit(raw, self.bit_depth, self.path)
+        import cv2
+
+        check_bit_depth(raw, self.bit_depth, self.path)
+        if self.colour == "rgb":
+            gray = cv2.cvtColor(raw, cv2.COLOR_RGB2GRAY)
+        else:
+            code = getattr(cv2, _OPENCV_BAYER_TO_GRAY[self.colour.removeprefix("bayer-")])
+            gray = cv2.cvtColor(raw, code)
+        return to_8bit(gray, self.bit_depth, self.path)
 
 
 # --------------------------------------------------------------------------------------------
