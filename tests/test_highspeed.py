@@ -307,13 +307,13 @@ def test_truncated_opencv_video_is_named_error(tmp_path):
 
 
 # ------------------------------------------------------------------------------ sequence.toml
-def sequence_folder(tmp_path, *, offsets=None, align=None, fps=4000):
+def sequence_folder(tmp_path, *, offsets=None, align=None, fps=4000, cine_times=None):
     tmp_path.mkdir(parents=True)
     rig = CameraRig([Camera.look_at(f"c{i}", (W, H), 60.0, (2 * i - 1, -2, 0.5), (0, 0, 0))
                      for i in range(2)])
     write_calibration(rig, tmp_path / "calibration.toml")
     a, b = samples(10, 12, seed=1), samples(12, 12, seed=2)
-    write_cine(tmp_path / "c0.cine", a, fps=4000, first_image_no=-2)
+    write_cine(tmp_path / "c0.cine", a, fps=4000, first_image_no=-2, times=cine_times)
     pyMRAW.save_mraw(b, str(tmp_path / "c1.cih"), bit_depth=16,
                      info_dict={"Record Rate(fps)": 4000, "Start Frame": -5})
     extra = {"offsets": offsets} if offsets is not None else None
@@ -347,6 +347,19 @@ def test_sequence_bad_offsets_and_fps_are_named_errors(tmp_path):
     sequence_folder(tmp_path / "f", fps=1000)
     with pytest.raises(SequenceError, match=r"c0\.cine.*4000.*fps = 1000"):
         open_sequence(tmp_path / "f")
+
+
+def test_sequence_checks_the_cine_clock(tmp_path):
+    """The cine's time block is used: evenly spaced images open, a missing frame is an error
+    naming the file and the frames."""
+    times = (np.arange(10) - 2) / 4000 + 2e-8 * np.sin(np.arange(10))
+    sequence_folder(tmp_path / "ok", cine_times=times, align="trigger")
+    assert open_sequence(tmp_path / "ok").n_frames == 9
+    gap = times.copy()
+    gap[6:] += 1 / 4000                          # one frame not recorded after image 5
+    sequence_folder(tmp_path / "gap", cine_times=gap, align="trigger")
+    with pytest.raises(SequenceError, match=r"c0\.cine: images 5 and 6 .* 0\.5000 ms apart"):
+        open_sequence(tmp_path / "gap")
 
 
 def test_video_read_speed_benchmark_fast_version(monkeypatch, capsys):

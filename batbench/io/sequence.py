@@ -263,6 +263,27 @@ def _load_config(path: Path) -> dict:
     return config
 
 
+def _check_frame_times(reader, fps: float) -> None:
+    """A file with its own image times (a cine's time block) must be evenly spaced at ``fps``.
+
+    The tracker takes frame ``k`` at ``k / fps``; a gap in the camera's clock (frames not
+    recorded, a frame-rate change within the recording) would put every later frame at the
+    wrong time, so a step more than 10 % away from ``1 / fps`` is a :class:`SequenceError`
+    naming the file and the frames.
+    """
+    if getattr(reader, "timestamps_source", None) != "file":
+        return
+    steps = np.diff(reader.timestamps())
+    bad = np.flatnonzero(np.abs(steps * fps - 1.0) > 0.1)
+    if bad.size:
+        k = int(bad[0])
+        raise SequenceError(f"{reader.path}: images {k} and {k + 1} were taken "
+                            f"{steps[k] * 1e3:.4f} ms apart by the file's own clock, but fps = "
+                            f"{fps:g} means {1e3 / fps:.4f} ms ({bad.size} such step(s)): frames "
+                            "are missing or the rate changed during the recording; batbench "
+                            "tracks evenly spaced frames, so split the recording at the gap")
+
+
 def _offset_readers(toml_path: Path, config: dict, readers: dict) -> dict:
     """Readers shifted by the per-camera frame offsets of ``sequence.toml`` (if any).
 
@@ -280,6 +301,7 @@ def _offset_readers(toml_path: Path, config: dict, readers: dict) -> dict:
         if rate is not None and abs(rate - fps) > 1e-3 * fps:
             raise SequenceError(f"{reader.path}: recorded at {rate:g} frames/s but {toml_path} "
                                 f"says fps = {fps:g}")
+        _check_frame_times(reader, fps)
     offsets = config.get("offsets")
     align = head.get("align")
     if offsets is None and align is None:
