@@ -276,3 +276,27 @@ def test_dltdv_points_with_other_calibration_errors(tmp_path):
     # two cameras' columns for a three-camera calibration
     with pytest.raises(FormatError, match=r"xypts\.csv: 4 columns do not fit 3 camera"):
         load_dltdv_recording(points, cal, origin="top-left")
+
+
+def test_argus_sba_and_per_camera_profiles_are_named_with_what_to_give(tmp_path):
+    """Argus' wand writes three camera files; the two batbench does not read say why and
+    which one to give instead."""
+    sba = tmp_path / "w-sba-profile.txt"
+    sba.write_text("".join(f"1400 639.5 399.5 1 0 -0.1 0.02 0 0 0 1 0 0 0 {k} 0 0\n"
+                           for k in range(3)))
+    with pytest.raises(CalibrationError, match=r"w-sba-profile\.txt.*bundle adjustment.*"
+                                                r"dlt-coefficients.*clicker_profile"):
+        read_any_calibration(sba)
+    rig = make_rig()
+    xyz = cloud(400, seed=1)
+    uv = rig.project(xyz)
+    coefs = np.stack([fit_dlt(xyz, argus_pixels(uv[c], SIZE[1])) for c in range(len(rig))])
+    write_dlt_coefficients(tmp_path / "w-dlt-coefficients.csv", coefs)
+    with pytest.raises(CalibrationError, match=r"w-sba-profile\.txt, line 1.*got 17.*sba"):
+        read_argus_calibration(tmp_path / "w-dlt-coefficients.csv", profile=sba)
+    one = tmp_path / "w-camera-1-profile.txt"
+    one.write_text("1 1400 639.5 399.5 1 -0.1 0.02 0 0 0\n")
+    with pytest.raises(CalibrationError, match=r"camera-1-profile\.txt.*no image size"):
+        read_any_calibration(one)
+    with pytest.raises(CalibrationError, match=r"got 10.*no image size.*clicker_profile"):
+        read_argus_calibration(tmp_path / "w-dlt-coefficients.csv", profile=one)

@@ -14,6 +14,7 @@ import numpy as np
 
 from batbench.cameras import CameraRig, dlt_change_convention, dlt_to_camera
 from batbench.errors import CalibrationError
+from batbench.io.dltdv import ARGUS_PROFILE_HINTS
 from batbench.schema import PIXEL_CONVENTION
 
 __all__ = ["LoadedCalibration", "read_any_calibration", "detect_calibration_format",
@@ -74,6 +75,13 @@ def detect_calibration_format(path) -> str:
     Argus and easyWand DLT files hold the same 11 x C numbers, but assume different pixel
     conventions that the numbers cannot reveal; Argus names them ``*-dlt-coefficients.csv``
     and easyWand ``*dltCoefs.csv``, so the name decides (any other name: easyWand/DLTdv).
+
+    Argus' other camera files are recognised and refused with what to give instead
+    (:data:`batbench.io.dltdv.ARGUS_PROFILE_HINTS`): its ``*-sba-profile.txt`` (17 columns)
+    holds the bundle adjustment's cameras before the wand scaling and alignment, so it is
+    not read as a calibration (decision: its frame is not the calibrated one, and the DLT
+    coefficients plus the 12-column ``*-clicker_profile.txt`` hold the same cameras in the
+    calibrated frame); its per-camera profiles (10 columns) lack the image size.
     """
     from batbench.io.opencv_yaml import looks_like_opencv_storage
 
@@ -103,6 +111,9 @@ def detect_calibration_format(path) -> str:
             raise CalibrationError(f"{path}: this is a camera profile (camIdx f W H cx cy AR "
                                    "r2 r4 t1 t2 r6): it has no camera positions; give the DLT "
                                    "coefficients as the calibration and this file as --profile")
+        if len(widths) == 1 and next(iter(widths)) in ARGUS_PROFILE_HINTS:
+            raise CalibrationError(f"{path}: this looks like "
+                                   f"{ARGUS_PROFILE_HINTS[next(iter(widths))]}")
     raise CalibrationError(f"{path}: not a calibration batbench recognises: "
                            f"{', '.join(CALIBRATION_FORMATS)} (aniposelib/Pose2Sim TOML, OpenCV "
                            "FileStorage YAML/XML, Argus or easyWand 11 x C DLT CSV)")

@@ -248,6 +248,20 @@ class EasyWandProfile:
         return bool(np.any(self.dist))
 
 
+ARGUS_PROFILE_HINTS = {
+    17: ("an Argus *-sba-profile.txt (fx cx cy AR s r2 r4 t1 t2 r6 q0 qi qj qk tx ty tz per "
+         "camera). Argus' wand module writes it straight from its bundle adjustment, before the "
+         "wand length scales and the reference points align the scene (argus_gui wand.py), so "
+         "its camera positions are not those of the calibration; give the "
+         "*-dlt-coefficients.csv as the calibration and the 12-column *-clicker_profile.txt as "
+         "--profile"),
+    10: ("an Argus per-camera *-camera-N-profile.txt (camIdx f cx cy AR r2 r4 t1 t2 r6), which "
+         "has no image size; give the 12-column *-clicker_profile.txt Argus writes beside it "
+         "(camIdx f W H cx cy AR r2 r4 t1 t2 r6) as --profile"),
+}
+"""What a whitespace table of 17 or 10 columns per row is, and what to give instead."""
+
+
 def read_easywand_profile(path) -> list[EasyWandProfile]:
     """Read an easyWand/DLTdv camera profile (whitespace separated, 12 columns per row).
 
@@ -268,8 +282,10 @@ def read_easywand_profile(path) -> list[EasyWandProfile]:
         if not fields or fields[0].startswith("#"):
             continue
         if len(fields) != 12:
+            hint = ARGUS_PROFILE_HINTS.get(len(fields))
             raise CalibrationError(f"{path}, line {lineno}: a profile row has 12 columns "
-                                   f"(camIdx f W H cx cy AR r2 r4 t1 t2 r6); got {len(fields)}")
+                                   f"(camIdx f W H cx cy AR r2 r4 t1 t2 r6); got {len(fields)}"
+                                   + (f": this looks like {hint}" if hint else ""))
         try:
             v = [float(x) for x in fields]
         except ValueError:
