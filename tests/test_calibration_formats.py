@@ -4,8 +4,6 @@ calibration.toml."""
 
 from __future__ import annotations
 
-import tomllib
-
 import cv2
 import numpy as np
 import pytest
@@ -190,36 +188,30 @@ def test_detection_of_other_files(tmp_path):
 
 
 # ------------------------------------------------------------------------------ aniposelib
-def aniposelib_load(path):
-    """aniposelib's ``CameraGroup.load`` as documented (reference/formats.md §2.6): sections
-    in ``sorted()`` order, each camera from matrix, distortions, rotation (Rodrigues),
-    translation, projecting with ``cv2.projectPoints``. (aniposelib itself is not installed:
-    it would replace the shared venv's OpenCV with opencv-contrib-python and pull in jax.)"""
-    doc = tomllib.loads(path.read_text())
-    keys = sorted(k for k in doc if k != "metadata")
-    cams = [doc[k] for k in keys]
-
-    def project(cam, xyz):
-        uv, _ = cv2.projectPoints(xyz, np.array(cam["rotation"], float),
-                                  np.array(cam["translation"], float),
-                                  np.array(cam["matrix"], float),
-                                  np.array(cam["distortions"], float))
-        return uv[:, 0]
-
-    return [c["name"] for c in cams], [lambda x, c=c: project(c, x) for c in cams]
-
-
 def test_aniposelib_loads_our_calibration_in_order_and_projects_like_us(tmp_path):
-    rig = make_rig(12, dist=[-0.05, 0.01, 0.0, 0.0, 0.0])
+    """Our calibration.toml through a re-statement of aniposelib's load, project and
+    triangulate (tests/aniposelib_reference.py; aniposelib itself cannot be installed here)."""
+    import aniposelib_reference as anipose
+
+    from batbench.cameras import triangulate
+
+    rig = make_rig(12, dist=[-0.05, 0.01, 0.0008, -0.0005, 0.002])
     path = tmp_path / "calibration.toml"
     write_calibration(rig, path)
-    names, projectors = aniposelib_load(path)
-    assert names == list(rig.names)          # 12 cameras: cam_10 must not come before cam_2
+    cams = anipose.load(path)
+    assert [c.name for c in cams] == list(rig.names)   # 12 cameras: cam_10 not before cam_2
     xyz = cloud()
-    ours = rig.project(xyz)
-    for c, project in enumerate(projectors):
-        np.testing.assert_allclose(project(xyz), ours[c], atol=1e-6)
+    ours = rig.project(xyz)                                               # (C, N, 2)
+    for c, cam in enumerate(cams):
+        np.testing.assert_allclose(cam.project(xyz), ours[c], atol=1e-6)
     np.testing.assert_allclose(read_calibration(path).project(xyz), ours, atol=1e-9)
+    # aniposelib triangulates our (distorted) pixels back to the points, as we do; with
+    # some views missing too
+    uv = ours.copy()
+    uv[np.random.default_rng(4).random(uv.shape[:2]) < 0.3] = np.nan
+    theirs = anipose.triangulate(cams, uv)
+    np.testing.assert_allclose(theirs, xyz, atol=1e-6)
+    np.testing.assert_allclose(triangulate(rig, uv), theirs, atol=1e-6)
 
 
 # ------------------------------------------------------------------------------ --points
