@@ -4,6 +4,8 @@ offsets and trigger alignment in sequence.toml, and named errors for bad files."
 
 from __future__ import annotations
 
+import struct
+
 import cv2
 import numpy as np
 import pyMRAW
@@ -202,6 +204,30 @@ def test_cine_unsupported_pixel_formats_are_named_errors(tmp_path):
     write_cine(tmp_path / "vri.cine", frames, compression=2, cfa=1)
     with pytest.raises(SequenceError, match=r"vri\.cine.*CFA code 1"):
         CineFrames(tmp_path / "vri.cine")
+
+
+def test_cine_damaged_headers_are_named_errors(tmp_path):
+    """Damage that made pycine or numpy fail with their own errors (found by fuzzing)."""
+    path = tmp_path / "good.cine"
+    write_cine(path, samples(2, 12))
+    good = path.read_bytes()
+
+    def damaged(name, offset, value, fmt="<I"):
+        b = bytearray(good)
+        struct.pack_into(fmt, b, offset, value)
+        (tmp_path / name).write_bytes(bytes(b))
+        return tmp_path / name
+
+    with pytest.raises(SequenceError, match=r"count\.cine.*10+ image offsets.*runs past"):
+        CineFrames(damaged("count.cine", 20, 10 ** 9))           # CINEFILEHEADER.ImageCount
+    with pytest.raises(SequenceError, match=r"width\.cine.*image size 0 x"):
+        CineFrames(damaged("width.cine", 44 + 4, 0, "<i"))       # BITMAPINFOHEADER.biWidth
+    first_image = 44 + 40 + 12432 + 8 * 2
+    with pytest.raises(SequenceError, match=r"annot\.cine: frame 0.*annotation size 0"):
+        CineFrames(damaged("annot.cine", first_image, 0))
+    with pytest.raises(SequenceError, match=r"short\.cine.*44-byte file header"):
+        (tmp_path / "short.cine").write_bytes(good[:30])
+        CineFrames(tmp_path / "short.cine")
 
 
 # ------------------------------------------------------------------------------ MRAW

@@ -181,6 +181,18 @@ class CineFrames(_RawFrames):
         if sig != b"CI":
             raise SequenceError(f"{self.path}: not a Phantom cine file (no 'CI' signature)")
         file_size = self.path.stat().st_size
+        with open(self.path, "rb") as f:
+            head = f.read(44)
+        if len(head) < 44:
+            raise SequenceError(f"{self.path}: truncated cine: {len(head)} bytes, not even its "
+                                "44-byte file header")
+        # pycine reads the offset table whole: check it fits the file before it allocates it
+        image_count, = struct.unpack_from("<I", head, 20)
+        off_offsets, = struct.unpack_from("<I", head, 32)
+        if off_offsets + 8 * image_count > file_size:
+            raise SequenceError(f"{self.path}: truncated or damaged cine: the header's table of "
+                                f"{image_count} image offsets at byte {off_offsets} runs past "
+                                f"the end of the {file_size}-byte file")
         try:
             header = read_header(str(self.path))
         except (struct.error, ValueError, OSError) as exc:
@@ -193,6 +205,11 @@ class CineFrames(_RawFrames):
             raise SequenceError(f"{self.path}: the cine holds no images")
         self.size = (int(bmi.biWidth), abs(int(bmi.biHeight)))
         self._packed = bool(bmi.biCompression)
+        if min(self.size) <= 0 or (self._packed and self.size[0] * self.size[1] % 4):
+            raise SequenceError(f"{self.path}: a damaged bitmap header: image size "
+                                f"{self.size[0]} x {self.size[1]}"
+                                + (" (packed 10-bit images hold a multiple of 4 pixels)"
+                                   if self._packed else ""))
         bit_count = int(bmi.biBitCount)
         self.colour = self._colour(int(cfh.Compression), bit_count, int(setup.CFA))
         self.bit_depth = 12 if self._packed else int(setup.RealBPP)
@@ -205,6 +222,11 @@ class CineFrames(_RawFrames):
         self._offsets = np.asarray(header["pImage"], dtype=np.int64)
         self._frame_bytes = (self.size[0] * self.size[1] * 10 // 8 if self._packed
                              else self.size[0] * self.size[1] * bit_count // 8)
+        table_end = int(cfh.OffImageOffsets) + 8 * self.n_frames
+        if int(self._offsets.min()) < table_end:
+            raise SequenceError(f"{self.path}: a damaged image-offset table (an image at byte "
+                                f"{int(self._offsets.min())}, inside the header that ends at "
+                                f"byte {table_end})")
         last_end = int(self._offsets.max()) + 8 + self._frame_bytes
         if last_end > file_size:
             raise SequenceError(f"{self.path}: truncated cine: its last image ends at byte "
@@ -246,19 +268,23 @@ class CineFrames(_RawFrames):
                 if kind == _RANGE_DATA_BLOCK:       # the format: stop reading blocks here
                     break
                 if kind in (_TIME_ONLY_BLOCK, _EXPOSURE_ONLY_BLOCK):
-                    word = "<u8" if kind == _TIME_ONLY_BLOCK else "<u4"
-                    data = np.frombuffer(f.read(size - 8), dtype=word)
+                    word = np.dtype("<u8" if kind == _TIME_ONLY_BLOCK else "<u4")
+                    raw = f.read(size - 8)
+                    data = np.frombuffer(raw[:len(raw) // word.itemsize * word.itemsize],
+                                         dtype=word)
                     if data.size < self.n_frames:
                         raise SequenceError(f"{self.path}: the tagged block of type {kind} "
                                             f"holds {data.size} values for {self.n_frames} "
                                             "images")
                     data = data[:self.n_frames]
                     if kind == _TIME_ONLY_BLOCK:
-                        # a TIME64 read as one integer is the time in units of 2**-32 s:
-                        # subtract as integers (float seconds since 1970 keep only 0.2 us)
-                        trigger = (int(cfh.TriggerTime.seconds) << 32) + \
+                        # seconds and fractions subtracted as integers before the division:
+                        # float seconds since 1970 would keep only 0.2 us
+                        secs = (data >> np.uint64(32)).astype(np.int64) - \
+                            int(cfh.TriggerTime.seconds)
+                        frac = (data & np.uint64(0xFFFFFFFF)).astype(np.int64) - \
                             int(cfh.TriggerTime.fractions)
-                        times = (data.astype(np.int64) - np.int64(trigger)) / 2.0 ** 32
+                        times = secs + frac / 2.0 ** 32
                     else:
                         exposures = data.astype(float) / 2.0 ** 32
                 pos += size
@@ -286,15 +312,21 @@ class CineFrames(_RawFrames):
 
         with open(self.path, "rb") as f:
             f.seek(int(self._offsets[index]))
-            annotation_size = struct.unpack("<I", f.read(4))[0]
+            head = f.read(4)
+            annotation_size = struct.unpack("<I", head)[0] if len(head) == 4 else 0
+            if annotation_size < 8:
+                raise SequenceError(f"{self.path}: frame {index}: a damaged image header "
+                                    f"(annotation size {annotation_size} bytes, at least 8)")
             f.seek(annotation_size - 8, 1)
-            image_size = struct.unpack("<I", f.read(4))[0]
+            head = f.read(4)
+            image_size = struct.unpack("<I", head)[0] if len(head) == 4 else 0
             data = f.read(image_size)
         if len(data) != image_size or image_size < self._frame_bytes:
             raise SequenceError(f"{self.path}: frame {index} is truncated ({len(data)} of "
                                 f"{max(image_size, self._frame_bytes)} bytes)")
         if self._packed:
-            return np.ascontiguousarray(create_raw_array(data, self._header))
+            return np.ascontiguousarray(create_raw_array(data[:self._frame_bytes],
+                                                         self._header))
         setup = self._header["setup"]
         word = "<u2" if int(self._header["bitmapinfoheader"].biBitCount) in (16, 48) else "u1"
         samples = np.frombuffer(data[:self._frame_bytes], dtype=word)
