@@ -4,7 +4,8 @@ Run: ``.venv/bin/python benchmarks/video_read_speed.py [--size W H] [--frames N]
 
 For each format one file of ``N`` frames of ``W x H`` 12-bit-like content (a textured
 background with moving blobs, so codecs have real work) is written to a temporary folder —
-Phantom ``.cine`` built to the published layout (tests/cine_fixture.py), Photron ``.mraw``
+Phantom ``.cine`` built to the published layout (tests/cine_fixture.py; 12-bit in 16, 8-bit
+and a 12-bit Bayer mosaic), Photron ``.mraw``
 (16-bit, by pyMRAW) and 12-bit packed, FFV1 ``.mkv``, MJPG ``.avi``, MPEG-4 ``.mp4`` and a PNG
 folder — and read through :func:`batbench.io.open_frames` (the reader a sequence uses),
 frames as the features get them (uint8 by the bit-depth rule). Sequential: frames 0..N-1 in
@@ -61,6 +62,13 @@ def write_all(folder: Path, frames12: np.ndarray) -> dict[str, Path]:
     files = {}
     write_cine(folder / "cam.cine", frames12, fps=1000, real_bpp=12)
     files["Phantom .cine (12-bit in 16, pycine)"] = folder / "cam.cine"
+    write_cine(folder / "cam8.cine", frames8, fps=1000, real_bpp=8, bit_count=8)
+    files["Phantom .cine 8-bit (by hand)"] = folder / "cam8.cine"
+    bayer = frames12.copy()
+    bayer[:, 0::2, 1::2] = frames12[:, 0::2, 1::2] // 3     # a GBRG mosaic: B and R darker
+    bayer[:, 1::2, 0::2] = frames12[:, 1::2, 0::2] // 2
+    write_cine(folder / "bayer.cine", bayer, fps=1000, real_bpp=12, compression=2, cfa=3)
+    files["Phantom .cine Bayer 12-bit (pycine, OpenCV demosaic)"] = folder / "bayer.cine"
     _m, cih = pyMRAW.save_mraw(frames12, str(folder / "m16.cih"), bit_depth=16)
     files["Photron .mraw 16-bit (pyMRAW)"] = Path(cih)
     _m, cih = pyMRAW.save_mraw(frames12, str(folder / "m12.cih"), bit_depth=16)
@@ -111,11 +119,15 @@ def main(argv=None) -> int:
     p.add_argument("--size", type=int, nargs=2, default=(1024, 1024), metavar=("W", "H"))
     p.add_argument("--frames", type=int, default=100)
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--only", metavar="TEXT",
+                   help="measure only the formats whose name contains TEXT (e.g. .cine)")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     w, h = args.size
     frames = content(args.frames, w, h)
     with tempfile.TemporaryDirectory() as tmp:
         files = write_all(Path(tmp), frames)
+        if args.only:
+            files = {k: v for k, v in files.items() if args.only in k}
         rows = measure(files, args.frames, args.repeats)
     print(f"{args.frames} frames of {w}x{h}, median (min-max) frames/s over {args.repeats} "
           "repeats")

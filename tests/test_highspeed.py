@@ -95,6 +95,12 @@ def test_cine_8bit_monochrome_read_by_hand_as_pycine_cannot(tmp_path):
         np.testing.assert_array_equal(cine.read(k), frames[k].astype(np.uint8))
     with pytest.raises(ValueError):              # why it is read by hand: pycine reads 16-bit
         next(read_frames(str(path))[0])
+    # black and white levels map to 0 .. 255 as pycine maps 16-bit ones
+    levels = tmp_path / "levels8.cine"
+    clipped = np.clip(frames, 16, 235)
+    write_cine(levels, clipped, real_bpp=8, bit_count=8, black_level=16, white_level=235)
+    want = np.interp(clipped[1], [16, 235], [0, 255]).astype(np.uint16)
+    np.testing.assert_array_equal(CineFrames(levels).read_raw(1), want)
     wrong = tmp_path / "wrong8.cine"             # 8-bit words, header says 7 bits
     write_cine(wrong, frames, real_bpp=7, bit_count=8)
     with pytest.raises(SequenceError, match=r"wrong8\.cine.*RealBPP = 7"):
@@ -396,4 +402,4 @@ def test_video_read_speed_benchmark_fast_version(monkeypatch, capsys):
     bench = importlib.import_module("video_read_speed")
     assert bench.main(["--frames", "6", "--repeats", "1", "--size", "64", "48"]) == 0
     rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")][1:]
-    assert len(rows) == 7 and all(ln.count("|") == 4 for ln in rows)
+    assert len(rows) == 9 and all(ln.count("|") == 4 for ln in rows)

@@ -346,8 +346,10 @@ class CineFrames(_RawFrames):
         raw = samples.reshape(shape)[::-1]
         if self.colour == "rgb":
             raw = raw[..., ::-1]                                  # stored BGR
-        raw = np.interp(raw, [int(setup.BlackLevel), white],
-                        [0, 2 ** self.bit_depth - 1]).astype(np.uint16)
+        black, top_level = int(setup.BlackLevel), 2 ** self.bit_depth - 1
+        if black == 0 and white == top_level:      # the identity map: skip the float pass
+            return np.ascontiguousarray(raw, dtype=np.uint16)
+        raw = np.interp(raw, [black, white], [0, top_level]).astype(np.uint16)
         return np.ascontiguousarray(raw)
 
     def read(self, index: int) -> np.ndarray:
