@@ -98,3 +98,39 @@ def test_angle_traces_band_and_cursor():
     assert band[:, 0].max() == 6.0
     tr.set_cursor(4.0)
     assert list(tr.cursors[1].get_xdata()) == [4.0, 4.0]
+
+
+def _screen_image_canvas(image, size_px, xlim=None, ylim=None):
+    """A figure whose only axes fill ``size_px = (w, h)`` display pixels, showing ``image``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from batbench.viz import ScreenImage
+
+    fig = Figure(figsize=(size_px[0] / 100, size_px[1] / 100), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.set_axis_off()
+    ax.add_artist(ScreenImage(image))
+    h, w = image.shape[:2]
+    ax.set_xlim(*(xlim or (-0.5, w - 0.5)))
+    ax.set_ylim(*(ylim or (h - 0.5, -0.5)))
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
+
+
+def test_screen_image_shows_area_means_and_zoomed_pixels():
+    image = np.random.default_rng(1).integers(0, 256, (384, 512), dtype=np.uint8)
+    # four image pixels per screen pixel: each screen pixel is the mean of a 4 x 4 block
+    # (two 2 x 2 area reductions, each rounding to uint8: within one gray level)
+    shown = _screen_image_canvas(image, (128, 96))
+    block = image.reshape(96, 4, 128, 4).mean(axis=(1, 3))
+    assert np.abs(shown[..., 0] - block).max() <= 1.0
+    assert (shown[..., 0] == shown[..., 2]).all()                         # gray
+    # zoomed in eight times on columns 100-115, rows 50-61: every image pixel an 8 x 8 square
+    shown = _screen_image_canvas(image, (128, 96), (99.5, 115.5), (61.5, 49.5))
+    want = np.kron(image[50:62, 100:116], np.ones((8, 8), int))
+    np.testing.assert_array_equal(shown[..., 0], want)
+    # panned past the image's left edge: the axes' white background shows there
+    shown = _screen_image_canvas(image, (128, 96), (-8.5, 7.5), (11.5, -0.5))
+    assert (shown[:, :64] == 255).all()
+    np.testing.assert_array_equal(shown[:, 64:, 0], np.kron(image[:12, :8], np.ones((8, 8))))

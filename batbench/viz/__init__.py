@@ -22,13 +22,15 @@ by Jupyter, saved with ``fig.savefig``). For interactive figures pass ``fig=plt.
 
 Updatable artists, for interactive views (the workbench): :class:`CameraOverlay` (one camera
 view's layers), :class:`AngleTraces` (traces, bands, cursor) and :class:`Skeleton3D` keep their
-artists and change their data for a new frame instead of drawing a new figure.
+artists and change their data for a new frame instead of drawing a new figure;
+:class:`ScreenImage` shows a camera frame resampled once per view, not on every draw.
 """
 
 from batbench.viz.angles import DEFAULT_ANGLES, AngleTraces, plot_joint_angles
 from batbench.viz.diagnostics import angle_errors, coverage, plot_accuracy, plot_nis
 from batbench.viz.overlay import (
     CameraOverlay,
+    ScreenImage,
     ellipse_polygons,
     marker_links,
     plot_frame_overlay,
@@ -52,6 +54,7 @@ __all__ = [
     "CameraOverlay",
     "DEFAULT_ANGLES",
     "RenderError",
+    "ScreenImage",
     "angle_errors",
     "coverage",
     "ellipse_polygons",

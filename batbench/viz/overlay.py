@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib import patheffects
+from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.collections import PolyCollection
 
@@ -11,7 +12,7 @@ from batbench import schema
 from batbench.errors import InputError
 from batbench.viz._common import SOURCE_STYLE, new_figure, pretty_marker, require, time_ms
 
-__all__ = ["plot_frame_overlay", "ellipse_polygons"]
+__all__ = ["plot_frame_overlay", "ellipse_polygons", "ScreenImage"]
 
 PREDICTION_COLOR = "#F0E442"   # Okabe–Ito yellow: visible on dark and mid-gray images
 _N_ELLIPSE_VERTICES = 48
@@ -242,6 +243,117 @@ def marker_links(model) -> np.ndarray:
     return np.array(sorted(set(links)), dtype=int).reshape(-1, 2)
 
 
+class ScreenImage(Artist):
+    """An image drawn at the screen's own resolution, resampled once per change of view.
+
+    :class:`matplotlib.image.AxesImage` colour-maps and resamples the whole array on every
+    draw of its figure (7 ms for a 1024² frame reduced to 256² in a 272 px view, more than the
+    rest of the view). This artist keeps the frame and, when the frame, the axes' limits or
+    their place on the canvas change, makes the RGBA patch covering the axes with OpenCV (an
+    area-mean reduction by a power of two, then one affine warp to the screen pixels); a
+    redraw pastes that patch (0.3 ms). Zoomed in past one image pixel per screen pixel, the
+    pixels are shown as squares (nearest neighbour), as a user placing clicks wants to see
+    them; otherwise they are interpolated linearly from the reduction nearest the screen's
+    scale (at most 1.4x coarser or finer).
+
+    Data coordinates are OpenCV image pixels (centres at integers, origin top-left): an
+    ``(H, W)`` image covers ``-0.5 .. W - 0.5`` by ``-0.5 .. H - 0.5`` in its axes, as
+    ``imshow(..., extent=(-0.5, W - 0.5, H - 0.5, -0.5))`` would place it. Outside the image
+    (panned beyond an edge) the patch is transparent.
+
+    Parameters
+    ----------
+    image : (H, W) uint8 or (H, W, 3) uint8 array_like
+        Gray levels (0 black, 255 white) or RGB.
+    """
+
+    def __init__(self, image):
+        super().__init__()
+        self.set_zorder(0)
+        self._levels: list = []
+        self._patch = None
+        self._key = None
+        self.set_data(image)
+
+    def set_data(self, image) -> None:
+        """Show ``image`` ((H, W) gray or (H, W, 3) RGB uint8)."""
+        image = np.asarray(image)
+        if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+            raise InputError(f"image must be (H, W) gray or (H, W, 3) RGB; got {image.shape}")
+        self._array = image
+        # reduced and warped as they are (gray: a quarter of RGBA's bytes); RGBA at the end
+        self._levels = [np.ascontiguousarray(image, dtype=np.uint8)]
+        self._key = None
+        self.stale = True
+
+    def get_array(self) -> np.ndarray:
+        """The image as given to :meth:`set_data`."""
+        return self._array
+
+    def _level(self, k: int) -> np.ndarray:
+        """The image reduced ``2**k`` times by area means (made when first needed)."""
+        import cv2
+
+        while len(self._levels) <= k:
+            top = self._levels[-1]
+            h, w = top.shape[0] // 2, top.shape[1] // 2
+            if h < 1 or w < 1:
+                return top
+            self._levels.append(cv2.resize(top[:2 * h, :2 * w], (w, h),
+                                           interpolation=cv2.INTER_AREA))
+        return self._levels[k]
+
+    def _make_patch(self, x0, y0, w, h):
+        """The RGBA pixels of the display box ``(x0, y0, w, h)`` (rows top first)."""
+        import cv2
+
+        inv = self.axes.transData.inverted()
+        # image pixel (u, v) under the centres of output pixels (0, 0), (1, 0) and (0, 1);
+        # output row 0 is the box's top row (display y grows upwards)
+        top = y0 + h - 0.5
+        p = inv.transform([(x0 + 0.5, top), (x0 + 1.5, top), (x0 + 0.5, top - 1.0)])
+        col, row = p[1] - p[0], p[2] - p[0]
+        per_screen = max(float(np.hypot(*col)), float(np.hypot(*row)), 1e-12)
+        k = int(np.clip(np.round(np.log2(per_screen)), 0, 8)) if per_screen > 1 else 0
+        src = self._level(k)
+        f = self._array.shape[1] / src.shape[1]              # the reduction actually used
+        # pixel centres of the reduced image: u_k = (u + 0.5) / f - 0.5
+        m = np.array([[col[0] / f, row[0] / f, (p[0][0] + 0.5) / f - 0.5],
+                      [col[1] / f, row[1] / f, (p[0][1] + 0.5) / f - 0.5]])
+        flags = (cv2.INTER_NEAREST if per_screen < 1 else cv2.INTER_LINEAR) | \
+            cv2.WARP_INVERSE_MAP
+        warped = cv2.warpAffine(src, m, (w, h), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        rgba = cv2.cvtColor(warped, cv2.COLOR_GRAY2RGBA if warped.ndim == 2 else
+                            cv2.COLOR_RGB2RGBA)
+        # transparent where the view is beyond the image (panned past an edge)
+        hh, ww = self._array.shape[:2]
+        j, i = np.arange(w, dtype=float), np.arange(h, dtype=float)[:, None]
+        u = p[0][0] + col[0] * j + row[0] * i
+        v = p[0][1] + col[1] * j + row[1] * i
+        rgba[..., 3] = np.where((u >= -0.5) & (u < ww - 0.5) & (v >= -0.5) & (v < hh - 0.5),
+                                255, 0)
+        return rgba
+
+    def draw(self, renderer):
+        if not self.get_visible() or self.axes is None:
+            return
+        box = self.axes.bbox
+        x0, y0 = int(np.floor(box.x0)), int(np.floor(box.y0))
+        w, h = int(np.ceil(box.x1)) - x0, int(np.ceil(box.y1)) - y0
+        if w < 1 or h < 1:
+            return
+        key = (id(self._array), x0, y0, w, h, tuple(self.axes.get_xlim()),
+               tuple(self.axes.get_ylim()))
+        if key != self._key:
+            self._patch, self._key = self._make_patch(x0, y0, w, h), key
+        gc = renderer.new_gc()
+        gc.set_clip_rectangle(box)
+        gc.set_alpha(self.get_alpha())
+        renderer.draw_image(gc, x0, y0, self._patch[::-1])
+        gc.restore()
+        self.stale = False
+
+
 class CameraOverlay:
     """The artists of one camera view, updated in place frame after frame.
 
@@ -259,30 +371,42 @@ class CameraOverlay:
         Marker pairs of the skeleton (:func:`marker_links`).
     n_sigma : float
         Mahalanobis radius of the prediction ellipses.
+    title : bool
+        Write :meth:`set_title`'s text on the figure. An app that shows it outside the canvas
+        (the workbench's label above each view) passes False: matplotlib 3.11 renders text
+        glyph by glyph, 5 ms for a camera/frame/time line, half a view's redraw.
 
     Attributes
     ----------
+    title_text : str
+        The text of the last :meth:`set_title`.
     artists : dict
-        ``image``, ``skeleton``, ``ellipses``, ``ellipses_occluded``, ``measurements``,
+        ``image``, ``skeleton``, ``ellipses`` (and their ``ellipses_outline``),
+        ``ellipses_occluded``, ``measurements``,
         ``clicks``, ``residuals``, ``epipolar``, ``selected`` by name.
     """
 
-    def __init__(self, ax: Axes, size, links, *, n_sigma: float = 2.0):
+    def __init__(self, ax: Axes, size, links, *, n_sigma: float = 2.0, title: bool = True):
         from matplotlib.collections import LineCollection
 
         self.ax, self.size, self.n_sigma = ax, (int(size[0]), int(size[1])), float(n_sigma)
         self.links = np.asarray(links, dtype=int).reshape(-1, 2)
         w, h = self.size
         self._blank = np.full((h, w), 96, np.uint8)
-        outline = [patheffects.withStroke(linewidth=2.0, foreground="black")]
         a = self.artists = {}
-        a["image"] = ax.imshow(self._blank, cmap="gray", vmin=0, vmax=255,
-                               interpolation="nearest", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+        a["image"] = ax.add_artist(ScreenImage(self._blank))
+        ax.set_aspect("equal")
         a["skeleton"] = ax.add_collection(LineCollection([], colors="#56B4E9", linewidths=1.0,
                                                          alpha=0.9, label="model"))
+        # the dark outline that keeps the ellipses visible on bright image regions is a
+        # collection of its own: a stroke path effect draws a collection path by path (17 ms a
+        # view for 32 ellipses, against 1 ms for both collections)
+        a["ellipses_outline"] = ax.add_collection(PolyCollection(
+            [], closed=True, facecolors="none", edgecolors="black", linewidths=2.0,
+            label="_prediction outline"))
         a["ellipses"] = ax.add_collection(PolyCollection(
             [], closed=True, facecolors="none", edgecolors=PREDICTION_COLOR, linewidths=1.0,
-            path_effects=outline, label=f"prediction ±{n_sigma:g}σ"))
+            label=f"prediction ±{n_sigma:g}σ"))
         a["ellipses_occluded"] = ax.add_collection(PolyCollection(
             [], closed=True, facecolors="none", edgecolors=PREDICTION_COLOR, linewidths=0.9,
             linestyles=(0, (3, 3)), alpha=0.8, label="prediction (occluded)"))
@@ -304,9 +428,10 @@ class CameraOverlay:
         ax.set_ylim(h - 0.5, -0.5)
         ax.set_autoscale_on(False)
         self._last: dict = {}
-        self._full, self._level = None, None
+        self.title_text = ""
         # a figure-level text: an axes title re-measures the tick labels on every draw
-        self.title = ax.figure.text(0.01, 0.99, "", ha="left", va="top", fontsize=8)
+        self.title = (ax.figure.text(0.01, 0.99, "", ha="left", va="top", fontsize=8)
+                      if title else None)
 
     def _changed(self, key, *values) -> bool:
         """Whether ``values`` differ from those of the last call for ``key`` (then remember)."""
@@ -323,46 +448,15 @@ class CameraOverlay:
     def set_image(self, image) -> bool:
         """The camera frame ``(H, W)`` uint8 (or None: a blank gray image).
 
-        The image is drawn at the power-of-two reduction nearest to one image pixel per screen
-        pixel of the current view (:meth:`refresh_resolution`, called again after a zoom):
-        matplotlib colour-maps and resamples the whole array on every draw, 65 ms for a 1024²
-        frame against 10 ms for the 256² a 272 px view needs.
+        Drawn by a :class:`ScreenImage` at the screen's resolution, so a zoom or pan needs no
+        call here: the next draw resamples the frame for the new view.
         """
         if image is None:
             image = self._blank
         if self._last.get("image_id") is image:
             return False
         self._last["image_id"] = image
-        self._full = image
-        self._level = None
-        self.refresh_resolution()
-        return True
-
-    def refresh_resolution(self) -> bool:
-        """Redo the reduction of the image for the current zoom; True when it changed."""
-        image = getattr(self, "_full", None)
-        if image is None:
-            return False
-        x0, x1 = self.ax.get_xlim()
-        width_px = max(self.ax.bbox.width, 1.0)
-        per_screen = abs(x1 - x0) / width_px                 # image px per screen px
-        # the nearest power of two: at most 1.4x coarser than the screen, rarely visible
-        level = int(np.clip(np.round(np.log2(max(per_screen, 1.0))), 0, 4))
-        if level == self._level:
-            return False
-        self._level = level
-        k = 2 ** level
-        h, w = image.shape[:2]
-        hh, ww = h // k * k, w // k * k
-        small = image[:hh, :ww]
-        if k > 1:    # area means: each drawn pixel is the mean of the k x k it stands for
-            import cv2  # 0.3 ms where numpy's reshape-mean takes 11 ms
-
-            small = cv2.resize(np.ascontiguousarray(small), (ww // k, hh // k),
-                               interpolation=cv2.INTER_AREA)
-        art = self.artists["image"]
-        art.set_data(small)
-        art.set_extent((-0.5, ww - 0.5, hh - 0.5, -0.5))     # autoscale is off: view kept
+        self.artists["image"].set_data(image)
         return True
 
     def set_model(self, uv) -> bool:
@@ -386,6 +480,7 @@ class CameraOverlay:
                                  np.where(usable[:, None, None], cov, np.eye(2)),
                                  n_sigma=self.n_sigma, n_vertices=24)
         self.artists["ellipses"].set_verts(polys[usable & visible])
+        self.artists["ellipses_outline"].set_verts(polys[usable & visible])
         self.artists["ellipses_occluded"].set_verts(polys[usable & ~visible])
         return True
 
@@ -436,9 +531,10 @@ class CameraOverlay:
         return True
 
     def set_title(self, text: str) -> bool:
-        """The axes title (camera, frame, time)."""
-        if self._last.get("title") == text:
+        """The view's title (camera, frame, time): on the figure unless ``title=False``."""
+        if self.title_text == text:
             return False
-        self._last["title"] = text
-        self.title.set_text(text)
+        self.title_text = text
+        if self.title is not None:
+            self.title.set_text(text)
         return True
