@@ -209,6 +209,13 @@ class AngleTraces:
     angles : sequence of str
         Angle names (``track.angle``).
     n_sigma : float
+
+    Notes
+    -----
+    The data artists (:attr:`data_artists`) are above everything else of their axes (zorder
+    over the spines'), and the y limits move only when the data leave them or fill less than
+    half of them: an app can keep a rendering of the axes without their data and draw only
+    the data on it, and get the same pixels as a whole redraw.
     """
 
     def __init__(self, axes, angles, *, n_sigma: float = 2.0):
@@ -219,17 +226,24 @@ class AngleTraces:
         for ax, name in zip(self.axes, self.angles, strict=False):
             color = SIDE_COLORS[side_of(name)]
             self.bands.append(ax.add_collection(PolyCollection(
-                [], facecolors=color, alpha=0.25, edgecolors="none",
+                [], facecolors=color, alpha=0.25, edgecolors="none", zorder=2.6,
                 label=f"±{n_sigma:g}σ")))
-            self.lines.append(ax.plot([], [], color=color, linewidth=1.3, label="filtered")[0])
-            self.smoothed.append(ax.plot([], [], color="black", linewidth=0.9,
+            self.lines.append(ax.plot([], [], color=color, linewidth=1.3, zorder=2.7,
+                                      label="filtered")[0])
+            self.smoothed.append(ax.plot([], [], color="black", linewidth=0.9, zorder=2.8,
                                          label="smoothed")[0])
-            self.cursors.append(ax.axvline(np.nan, color="0.3", linewidth=0.8))
+            self.cursors.append(ax.axvline(np.nan, color="0.3", linewidth=0.8, zorder=2.9))
             ax.set_title(pretty_angle(name), fontsize=9)
             ax.tick_params(labelsize=7)
             ax.grid(True, linewidth=0.4, alpha=0.5)
         if self.axes:
             self.axes[-1].set_xlabel("time (ms)", fontsize=8)
+        self._ylim_set = [False] * len(self.angles)
+
+    @property
+    def data_artists(self) -> list:
+        """The artists :meth:`update` and :meth:`set_cursor` change, in drawing order."""
+        return [*self.bands, *self.lines, *self.smoothed, *self.cursors]
 
     def update(self, times_ms, mean, std, *, smoothed=None) -> None:
         """New estimates: ``mean``, ``std`` ``(n_frame, n_angle)`` degrees; NaN = untracked.
@@ -247,8 +261,16 @@ class AngleTraces:
                 poly = np.concatenate([np.stack([t[ok], lo], -1),
                                        np.stack([t[ok], hi], -1)[::-1]])
                 self.bands[k].set_verts([poly])
-                pad = 0.05 * max(float(hi.max() - lo.min()), 1.0)
-                ax.set_ylim(float(lo.min()) - pad, float(hi.max()) + pad)
+                need = float(lo.min()), float(hi.max())
+                y0, y1 = ax.get_ylim()
+                span = max(need[1] - need[0], 1.0)
+                # keep the limits while the data fit in them and fill more than half of
+                # them: a re-track or a new frame then changes the data artists only
+                if not (self._ylim_set[k] and y0 <= need[0] and need[1] <= y1 and
+                        y1 - y0 <= 2 * span):
+                    pad = 0.25 * span
+                    ax.set_ylim(need[0] - pad, need[1] + pad)
+                    self._ylim_set[k] = True
             else:
                 self.bands[k].set_verts([])
             sm = (np.full_like(t, np.nan) if smoothed is None
