@@ -303,6 +303,18 @@ def test_traces_follow_the_track_and_a_trace_click_jumps(seq):
     sm = traces.smoothed[k].get_data()[1]
     np.testing.assert_array_equal(sm, wb.tracker.smoothed.joint_angle.sel(
         angle="left_elbow_flexion").values)
+    # new frames redraw only the data artists onto the panels kept from the last whole
+    # rendering (while the limits hold): the same pixels as a whole redraw
+    backdrop, reused = wb._traces_backdrop, 0
+    for _ in range(4):
+        kept = backdrop._background_key
+        wb.track(1)
+        wb.traces_figure.canvas.draw()
+        reused += backdrop._background_key == kept
+        shown = np.asarray(wb.traces_figure.canvas.buffer_rgba()).copy()
+        ax.figure.canvas.draw()
+        np.testing.assert_array_equal(shown, np.asarray(ax.figure.canvas.buffer_rgba()))
+    assert reused >= 2
 
 
 def test_next_tracks_the_next_frame_like_step(seq):
@@ -412,3 +424,30 @@ def test_stop_cancels_tracking_between_frames(seq):
     plain.initialize()
     plain.run(stop=8, progress=False)
     assert_same_track(wb.ds, plain.ds)
+
+
+def test_the_canvas_sends_the_pixels_it_drew(seq):
+    from io import BytesIO
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+
+    wb = Workbench(seq, mode="markers", autosave=False)
+    canvas = wb.camera_figures[0].canvas
+    canvas.draw()                                     # a full picture, sent
+
+    def sent():
+        canvas._png_is_old = True
+        return np.asarray(Image.open(BytesIO(canvas.get_diff_image())).convert("RGBA"))
+
+    before = np.asarray(canvas.buffer_rgba()).copy()
+    wb.fit()                                          # the model appears: a diff is sent
+    FigureCanvasAgg.draw(canvas)
+    after = np.asarray(canvas.buffer_rgba()).copy()
+    diff = sent()
+    assert canvas._current_image_mode == "diff" and (after != before).any()
+    # the front end paints the non-transparent pixels of a diff over what it shows
+    shown = np.where(diff[..., 3:] > 0, diff, before)
+    np.testing.assert_array_equal(shown, after)
+    canvas._force_full = True
+    np.testing.assert_array_equal(sent(), after)

@@ -320,6 +320,11 @@ class Workbench:
         return tuple(self._axes)
 
     @property
+    def camera_labels(self) -> tuple:
+        """The labels above the camera views (ipywidgets.HTML: camera, frame, time)."""
+        return tuple(self._labels)
+
+    @property
     def overlays(self) -> tuple:
         """The camera views' :class:`batbench.viz.CameraOverlay` (artists by layer)."""
         return tuple(self._overlays)
@@ -921,13 +926,13 @@ class Workbench:
 
         fig = Figure(figsize=figsize, dpi=80, **kw)
         try:
-            from ipympl.backend_nbagg import Canvas, FigureManager
+            from ipympl.backend_nbagg import FigureManager
         except ImportError:       # no ipympl: a static canvas (tests, scripts)
             from matplotlib.backends.backend_agg import FigureCanvasAgg
 
             FigureCanvasAgg(fig)
             return fig
-        canvas = Canvas(fig)
+        canvas = _canvas_class()(fig)
         FigureManager(canvas, 0)
         canvas.header_visible = False
         canvas.footer_visible = False
@@ -943,16 +948,18 @@ class Workbench:
 
         links = marker_links(self.model)
         self._figs, self._axes, self._overlays = [], [], []
+        self._labels = []
         for c, cam in enumerate(self.rig):
             wpx, hpx = cam.size
-            fig = self._figure((inches, inches * hpx / wpx + 0.3))
-            ax = fig.add_axes((0.0, 0.0, 1.0, 1.0 - 0.3 / (inches * hpx / wpx + 0.3)))
+            fig = self._figure((inches, inches * hpx / wpx))
+            ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
             ax.set_axis_off()
-            # a zoom or pan changes how finely the image must be drawn
-            ax.callbacks.connect("xlim_changed", lambda ax, c=c: self._on_zoom(c))
             self._figs.append(fig)
             self._axes.append(ax)
-            self._overlays.append(CameraOverlay(ax, cam.size, links))
+            # the title is a label above the canvas: the browser sets text for free, where
+            # matplotlib's glyph-by-glyph text took half of each view's redraw
+            self._overlays.append(CameraOverlay(ax, cam.size, links, title=False))
+            self._labels.append(w.HTML(cam.name, layout=w.Layout(margin="0 0 0 4px")))
             fig.canvas.mpl_connect("button_press_event", lambda e, c=c: self._on_press(e, c))
             fig.canvas.mpl_connect("key_press_event", self._on_key)
         self._traces_fig = self._figure((5.2, 1.2 + 1.1 * len(self._angles)))
@@ -961,6 +968,7 @@ class Workbench:
         self._fig3d = self._figure((3.6, 3.4))
         ax3 = self._fig3d.add_axes((0, 0, 1, 1), projection="3d")
         self._skeleton3d = Skeleton3D(ax3, self.model)
+        self._label3d = w.HTML("3D", layout=w.Layout(margin="0 0 0 4px"))
 
         self._updating = False
         self._picker = w.Select(options=self._picker_options(), value=self.marker, rows=16,
@@ -1001,8 +1009,9 @@ class Workbench:
             rows=6, description="traces", layout=w.Layout(width="300px"))
         self._angle_box.observe(self._on_angles, names="value")
         self._status = w.HTML(layout=w.Layout(width="100%"))
-        canvases = [f.canvas if isinstance(f.canvas, w.DOMWidget) else w.HTML("(no ipympl)")
-                    for f in self._figs]
+        canvases = [w.VBox([label, f.canvas if isinstance(f.canvas, w.DOMWidget) else
+                            w.HTML("(no ipympl)")])
+                    for f, label in zip(self._figs, self._labels, strict=True)]
         grid = w.GridBox(canvases, layout=w.Layout(
             grid_template_columns=f"repeat({min(2, len(canvases))}, max-content)",
             grid_gap="4px"))
@@ -1012,6 +1021,7 @@ class Workbench:
                              buttons["retrack"], self._snap_box])
         lower = [self._traces_fig.canvas, self._fig3d.canvas]
         lower = [c if isinstance(c, w.DOMWidget) else w.HTML("") for c in lower]
+        lower[1] = w.VBox([self._label3d, lower[1]])
         self.widget = w.VBox([
             action_row, frame_row, self._status,
             w.HBox([w.VBox([w.HTML("<b>markers</b> (state in this frame)"), self._picker,
@@ -1041,7 +1051,7 @@ class Workbench:
         src.subplots_adjust(left=0.13, right=0.98, top=0.93, bottom=0.1 + 0.25 / n,
                             hspace=0.45)
         self._traces = AngleTraces(axes, self._angles)
-        self._traces_backdrop = shown.add_artist(_Pixels(src))
+        self._traces_backdrop = shown.add_artist(_Pixels(src, lambda: self._traces.data_artists))
         self._traces_cursor = shown.add_artist(LineCollection(
             [], colors="0.2", linewidths=1.0, transform=IdentityTransform(), zorder=3))
 
@@ -1105,7 +1115,9 @@ class Workbench:
                                        not self.fitted else [])
             ring = est[c, sel] if tracked else (cuv[c, sel] if clicks_here else None)
             changed |= ov.set_selected(ring)
-            changed |= ov.set_title(f"{self.rig.names[c]} · frame {f} · {t_ms:.1f} ms")
+            if ov.set_title(f"{self.rig.names[c]} · frame {f} · {t_ms:.1f} ms"):
+                self._labels[c].value = (f"<span style='font-size:11px'>"
+                                         f"{html.escape(ov.title_text)}</span>")
             if changed:
                 self._dirty.add(self._figs[c])
         q = self._at("q", i) if tracked else np.full(self.model.n_q, np.nan)
@@ -1114,8 +1126,10 @@ class Workbench:
             self._last_3d = key3d
             scale = self.tracker.layout.scale_of(self._at("state_mean", i)) if tracked else None
             self._skeleton3d.update(q, scale=scale)
-            self._skeleton3d.ax.set_title(f"frame {f}" if tracked else "not tracked",
-                                          fontsize=8)
+            # a label above the canvas: an axes title makes a 3D draw measure its hidden
+            # axes (19 ms of 30)
+            self._label3d.value = (f"<span style='font-size:11px'>3D · "
+                                   f"{f'frame {f}' if tracked else 'not tracked'}</span>")
             self._dirty.add(self._fig3d)
         if traces:
             names = self._angles
@@ -1186,15 +1200,6 @@ class Workbench:
         if toolbar is not None and getattr(toolbar, "mode", ""):
             return                    # zooming or panning: not a click
         self.click(c, _event_pixel(self._axes[c], event))
-
-    def _on_zoom(self, c):
-        ov = self._overlays[c] if c < len(getattr(self, "_overlays", [])) else None
-        if ov is not None and not getattr(self, "_zooming", False):
-            self._zooming = True
-            try:
-                ov.refresh_resolution()
-            finally:
-                self._zooming = False
 
     def _on_key(self, event):
         if event.key in ("right", "n"):
@@ -1284,11 +1289,47 @@ class Workbench:
 
 class _Pixels(Artist):
     """Draws another figure's rendering pixel for pixel (re-rendered when marked stale, or when
-    the shown figure's dpi or size changed, e.g. on a high-resolution screen)."""
+    the shown figure's dpi or size changed, e.g. on a high-resolution screen).
 
-    def __init__(self, source):
+    ``dynamic`` (a callable returning artists of the source figure, above all its others)
+    makes a re-render draw only those onto a kept rendering of the rest, as long as the dpi,
+    size and every axes' limits are those of that rendering: the same pixels as a whole
+    redraw (the traces' panels: 6 ms against 85 ms, most of it their text).
+    """
+
+    def __init__(self, source, dynamic=None):
         super().__init__()
         self.source, self.stale_source, self._buffer = source, True, None
+        self.dynamic = dynamic
+        self._background, self._background_key = None, None
+
+    def _key(self):
+        src = self.source
+        return (src.dpi, tuple(src.get_size_inches()),
+                tuple((*ax.get_xlim(), *ax.get_ylim()) for ax in src.axes))
+
+    def _render_source(self):
+        src = self.source
+        dynamic = list(self.dynamic()) if self.dynamic is not None else []
+        if not dynamic:
+            src.canvas.draw()
+            return
+        key = self._key()
+        if key != self._background_key:
+            visible = [a.get_visible() for a in dynamic]
+            for a in dynamic:
+                a.set_visible(False)
+            try:
+                src.canvas.draw()
+            finally:
+                for a, v in zip(dynamic, visible, strict=True):
+                    a.set_visible(v)
+            self._background = src.canvas.copy_from_bbox(src.bbox)
+            self._background_key = key
+        else:
+            src.canvas.restore_region(self._background)
+        for a in dynamic:
+            a.axes.draw_artist(a)
 
     def draw(self, renderer):
         fig, src = self.figure, self.source
@@ -1296,12 +1337,61 @@ class _Pixels(Artist):
                 tuple(src.get_size_inches()) != tuple(fig.get_size_inches()):
             src.set_dpi(fig.dpi)
             src.set_size_inches(fig.get_size_inches())
-            src.canvas.draw()
+            self._render_source()
             self._buffer = np.asarray(src.canvas.buffer_rgba()).copy()
             self.stale_source = False
         gc = renderer.new_gc()
         renderer.draw_image(gc, 0, 0, self._buffer[::-1])     # rows bottom-up for the renderer
         gc.restore()
+
+
+_CANVAS = None
+
+
+def _canvas_class():
+    """ipympl's canvas, sending its pictures as PNG compressed at zlib level 1.
+
+    Every redraw is sent as a PNG of the whole canvas (changed pixels only, the rest
+    transparent black); matplotlib encodes it at PIL's default level 6, 4-5 ms for a camera
+    view, as long as drawing it. Level 1 takes half that for a somewhat larger PNG, which
+    goes to a browser on the same machine or network. The pixels are the same: PNG is
+    lossless (a test decodes what is sent).
+    """
+    global _CANVAS
+    if _CANVAS is not None:
+        return _CANVAS
+    from io import BytesIO
+
+    from ipympl.backend_nbagg import Canvas
+    from PIL import Image
+
+    class _Canvas(Canvas):
+        png_compress_level = 1
+
+        def get_diff_image(self):
+            # matplotlib's FigureCanvasWebAggCore.get_diff_image (3.8-3.11) with the level set
+            if not self._png_is_old:
+                return None
+            pixels = np.asarray(self.get_renderer().buffer_rgba())
+            buff = pixels.view(np.uint32).squeeze(2)
+            if (self._force_full or buff.shape != self._last_buff.shape
+                    or (pixels[:, :, 3] != 255).any()):
+                self.set_image_mode("full")
+                output = buff
+            else:
+                self.set_image_mode("diff")
+                output = np.where(buff != self._last_buff, buff, 0)
+            self._last_buff = buff.copy()
+            self._force_full = False
+            self._png_is_old = False
+            data = output.view(dtype=np.uint8).reshape((*output.shape, 4))
+            with BytesIO() as png:
+                Image.fromarray(data).save(png, format="png",
+                                           compress_level=self.png_compress_level)
+                return png.getvalue()
+
+    _CANVAS = _Canvas
+    return _CANVAS
 
 
 def _open_source(source, config):
