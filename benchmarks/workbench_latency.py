@@ -19,8 +19,10 @@ Target (issue 12): median <= 100 ms for a click and for a frame step.
 
 Usage: ``python benchmarks/workbench_latency.py [--repeat 40] [--json]``; with ``--json`` the
 last line is one JSON object ``{name: {"median_ms", "p95_ms", "views_median_ms",
-"views_p95_ms", "handler_median_ms", "n"}}``: every canvas redrawn; the four camera views
-redrawn (drawn first); the action alone.
+"views_p95_ms", "handler_median_ms", "cpu_median_ms", "cpu_p95_ms", "n"}}``: every canvas
+redrawn (wall time); the four camera views redrawn (drawn first); the action alone; the
+kernel thread's CPU time for all of it (on a shared machine the wall time includes waiting
+for a core; the CPU time is what it would be on an idle one).
 """
 
 from __future__ import annotations
@@ -70,15 +72,20 @@ class Renderer:
 
 
 def timed(action, renderer, views):
-    """(total, handler, views) ms: the action, then the rendering of what it marked; views:
-    until the camera views were sent (they are drawn first, as the browser asks for them
-    first: they are above the traces and the 3D view)."""
+    """(total, handler, views, cpu) ms: the action, then the rendering of what it marked;
+    views: until the camera views were sent (they are drawn first, as the browser asks for
+    them first: they are above the traces and the 3D view); cpu: the kernel thread's CPU time
+    for the total (what the wall time would be on an idle machine, near enough: the only
+    other thread reads the next frames ahead)."""
+    c0 = time.thread_time()
     t0 = time.perf_counter()
     action()
     t1 = time.perf_counter()
     t_views = renderer.render(first=views)
     t2 = time.perf_counter()
-    return 1e3 * (t2 - t0), 1e3 * (t1 - t0), 1e3 * (max(t_views, t1) - t0)
+    c2 = time.thread_time()
+    return (1e3 * (t2 - t0), 1e3 * (t1 - t0), 1e3 * (max(t_views, t1) - t0),
+            1e3 * (c2 - c0))
 
 
 def summary(values):
@@ -87,7 +94,9 @@ def summary(values):
             "p95_ms": round(float(np.percentile(v[:, 0], 95)), 1),
             "views_median_ms": round(float(np.median(v[:, 2])), 1),
             "views_p95_ms": round(float(np.percentile(v[:, 2], 95)), 1),
-            "handler_median_ms": round(float(np.median(v[:, 1])), 1), "n": int(len(v))}
+            "handler_median_ms": round(float(np.median(v[:, 1])), 1),
+            "cpu_median_ms": round(float(np.median(v[:, 3])), 1),
+            "cpu_p95_ms": round(float(np.percentile(v[:, 3], 95)), 1), "n": int(len(v))}
 
 
 def main(argv=None) -> int:
@@ -137,7 +146,9 @@ def main(argv=None) -> int:
     for k, s in out.items():
         print(f"{k:>18}: median {s['median_ms']:6.1f} ms, 95th percentile {s['p95_ms']:6.1f} "
               f"ms; camera views sent: median {s['views_median_ms']:.1f}, 95th percentile "
-              f"{s['views_p95_ms']:.1f} ms (n={s['n']}; handler {s['handler_median_ms']:.1f})")
+              f"{s['views_p95_ms']:.1f} ms (n={s['n']}; handler {s['handler_median_ms']:.1f}; "
+              f"kernel CPU median {s['cpu_median_ms']:.1f}, 95th percentile "
+              f"{s['cpu_p95_ms']:.1f})")
     if args.json:
         print(json.dumps(out))
     return 0
