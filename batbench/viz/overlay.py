@@ -328,10 +328,14 @@ class ScreenImage(Artist):
         # transparent where the view is beyond the image (panned past an edge)
         hh, ww = self._array.shape[:2]
         j, i = np.arange(w, dtype=float), np.arange(h, dtype=float)[:, None]
-        u = p[0][0] + col[0] * j + row[0] * i
-        v = p[0][1] + col[1] * j + row[1] * i
-        rgba[..., 3] = np.where((u >= -0.5) & (u < ww - 0.5) & (v >= -0.5) & (v < hh - 0.5),
-                                255, 0)
+        if col[1] == 0 and row[0] == 0:           # axes-aligned (always, for 2D axes)
+            u, v = p[0][0] + col[0] * j, p[0][1] + row[1] * i
+        else:
+            u = p[0][0] + col[0] * j + row[0] * i
+            v = p[0][1] + col[1] * j + row[1] * i
+        inside = (u >= -0.5) & (u < ww - 0.5) & (v >= -0.5) & (v < hh - 0.5)
+        if not inside.all():
+            rgba[..., 3] = np.where(inside, 255, 0)
         return rgba
 
     def draw(self, renderer):
