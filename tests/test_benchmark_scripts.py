@@ -51,3 +51,18 @@ def test_motion_prior_scripts_fast_version(benchmarks, capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 2 and "shrinkage 0.3" in lines[1]
     assert all(kind in lines[1] for kind in ("as trained", "legs shifted", "all perturbed"))
+
+
+def test_workbench_latency_fast_version(benchmarks, capsys):
+    workbench_latency = benchmarks("workbench_latency")
+    workbench_latency.main(["--repeat", "2", "--json"])
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(report) == {"click_before_fit", "click_correction", "step_tracked",
+                           "step_tracking"}
+    assert report["click_before_fit"]["n"] == 2 * len(workbench_latency.MARKERS)
+    for name, r in report.items():
+        assert r["n"] >= 2, name
+        # the camera views are drawn first, inside the whole; the handler is part of both;
+        # one thread's CPU time cannot exceed the wall time it was measured over
+        assert 0 < r["handler_median_ms"] <= r["views_median_ms"] <= r["median_ms"], name
+        assert 0 < r["cpu_median_ms"] <= r["median_ms"] * 1.001 + 0.1, name
