@@ -242,6 +242,12 @@ def _track(args: argparse.Namespace) -> int:
                                    marker_map=args.marker_map, fps=args.fps, origin=args.origin,
                                    size=args.size, valid_markers=model.marker_names,
                                    segments=model.segment_labels)
+        attrs = rec.observations.attrs
+        print(f"calibration {Path(args.calibration).name}: "
+              f"{attrs.get('calibration_format', 'easywand-dlt')}, {len(rec.rig)} cameras; "
+              f"points read as {attrs['pixel_convention_of_file']}"
+              + (f"; calibration pixels as {attrs['calibration_pixel_convention']}"
+                 if "calibration_pixel_convention" in attrs else ""))
         if rec.custom_markers:
             model = model.with_custom_markers(rec.model_custom_markers)
         n_mapped = rec.observations.sizes["marker"]

@@ -174,7 +174,7 @@ def test_track_twelve_markers_and_a_custom_body_marker(sequence, dltdv_files, tm
     assert "segment 'wing'" in capsys.readouterr().err
 
 
-def test_track_points_with_calibration_toml(sequence, dltdv_files, tmp_path):
+def test_track_points_with_calibration_toml(sequence, dltdv_files, tmp_path, capsys):
     """--points takes the sequence's own calibration.toml (recognised by content): the same
     observations and the same track as the sequence in markers mode."""
     d = dltdv_files
@@ -188,6 +188,9 @@ def test_track_points_with_calibration_toml(sequence, dltdv_files, tmp_path):
     assert main(["track", "--points", str(d / "xypts.csv"), "--calibration", str(cal),
                  "--marker-map", str(d / "map.toml"), "--fps", "1000", "--out", str(out),
                  "--quiet", "--no-personalise"]) == 0
+    said = capsys.readouterr().out
+    assert "calibration.toml: calibration.toml, 4 cameras; points read as origin bottom-left" \
+        in said
     a = open_track(out)
     truth = sequence.truth.joint_angle.values[20:, 3:]
     assert np.sqrt(np.nanmean((a.joint_angle.values[20:, 3:] - truth) ** 2)) < 2.0
