@@ -292,3 +292,49 @@ def test_argus_sba_and_per_camera_profiles_are_named_with_what_to_give(tmp_path)
         read_any_calibration(one)
     with pytest.raises(CalibrationError, match=r"got 10.*no image size.*clicker_profile"):
         read_argus_calibration(tmp_path / "w-dlt-coefficients.csv", profile=one)
+
+
+def write_argus_xypts(path, uv_cv, height, tracks):
+    """``uv_cv (frame, camera, track, 2)`` OpenCV pixels as Argus Clicker writes them: columns
+    ``{track}_cam_{n}_x/_y`` in ``sorted()`` order, x as is, y = H - y (formats.md §2.4)."""
+    import pandas as pd
+
+    cols = {}
+    for t, name in enumerate(tracks):
+        for c in range(uv_cv.shape[1]):
+            cols[f"{name}_cam_{c + 1}_x"] = uv_cv[:, c, t, 0]
+            cols[f"{name}_cam_{c + 1}_y"] = height - uv_cv[:, c, t, 1]
+    pd.DataFrame({k: cols[k] for k in sorted(cols)}).to_csv(path, index=False, na_rep="NaN")
+
+
+def test_argus_clicker_points_with_argus_dlt(tmp_path):
+    """An Argus project of 11 cameras (cam_10 sorts before cam_2): its points and DLT read in
+    Argus' convention give the true pixels and cameras."""
+    from batbench.io import load_dltdv_recording, read_dltdv_points
+
+    rig = make_rig(11)
+    fit = cloud(400, seed=8)
+    fuv = rig.project(fit)
+    coefs = np.stack([fit_dlt(fit, argus_pixels(fuv[c], SIZE[1])) for c in range(len(rig))])
+    write_dlt_coefficients(tmp_path / "p-dlt-coefficients.csv", coefs)
+    xyz = cloud(30, seed=9).reshape(10, 3, 3)
+    uv = rig.project(xyz)                                               # (F, C, M, 2)
+    uv[2, 4, 1] = np.nan                                                # not clicked
+    write_argus_xypts(tmp_path / "p-xypts.csv", uv, SIZE[1], ["wingtip", "body", "ankle"])
+    assert (tmp_path / "p-xypts.csv").read_text().split(",")[0] == "ankle_cam_10_x"
+    pts = read_dltdv_points(tmp_path / "p-xypts.csv", n_cameras=11, image_height=SIZE[1])
+    assert pts.layout == "Argus" and pts.names == ("ankle", "body", "wingtip")
+    order = [2, 1, 0]                                                   # sorted names
+    np.testing.assert_allclose(pts.uv, uv[:, :, order], atol=1e-9, equal_nan=True)
+    rec = load_dltdv_recording(tmp_path / "p-xypts.csv", tmp_path / "p-dlt-coefficients.csv",
+                               size=SIZE, fps=100)
+    got = rec.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
+    np.testing.assert_allclose(got, uv[:, :, order], atol=1e-9, equal_nan=True)
+    assert rec.observations.attrs["pixel_convention_of_file"].startswith("Argus")
+    test = cloud(50, seed=10)
+    np.testing.assert_allclose(rec.rig.project(test), rig.project(test), atol=1e-5)
+    # the Argus convention is fixed; a file missing a camera's column is named
+    with pytest.raises(FormatError, match=r"p-xypts\.csv.*Argus.*origin"):
+        read_dltdv_points(tmp_path / "p-xypts.csv", n_cameras=11, origin="top-left")
+    with pytest.raises(FormatError, match=r"p-xypts\.csv.*without 'ankle_cam_12_x'"):
+        read_dltdv_points(tmp_path / "p-xypts.csv", n_cameras=12, image_height=SIZE[1])

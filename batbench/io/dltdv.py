@@ -408,6 +408,10 @@ class DltdvPoints:
         The first-pixel-centre coordinate the file was read as (1 for DLTdv).
     image_height : (camera,) ndarray or None
         Heights used for a bottom-left conversion (None for top-left files).
+    layout : str
+        ``"DLTdv"`` or ``"Argus"`` (Argus Clicker's ``{track}_cam_{n}_x/_y`` columns, whose
+        x is 0-based; they are read as DLTdv 5-7 pixels after adding 1 to x, so
+        ``origin_assumed``/``index_base_assumed`` and :meth:`file_uv` are DLTdv 5-7's).
     """
 
     names: tuple[str, ...]
@@ -415,6 +419,14 @@ class DltdvPoints:
     origin_assumed: str
     index_base_assumed: int
     image_height: np.ndarray | None
+    layout: str = "DLTdv"
+
+    @property
+    def pixel_convention(self) -> str:
+        """The convention the file's pixels were read as, in words."""
+        if self.layout == "Argus":
+            return "Argus: origin bottom-left, x from 0 (first pixel centre 0), y = H - row"
+        return f"origin {self.origin_assumed}, first pixel centre {self.index_base_assumed}"
 
     @property
     def n_cameras(self) -> int:
@@ -433,6 +445,46 @@ class DltdvPoints:
 
 
 _XY_RE = re.compile(r"^(?P<name>.+)_cam(?P<cam>\d+)_(?P<axis>[XYUVxyuv])$")
+_ARGUS_XY_RE = re.compile(r"^(?P<name>.+)_cam_(?P<cam>\d+)_(?P<axis>[xy])$")
+
+
+def _argus_layout(path: Path, header: list[str], n_cameras: int):
+    """The column order and track names of an Argus Clicker ``-xypts.csv``, or None.
+
+    Argus names columns ``{track}_cam_{n}_x/_y`` and writes them in ``sorted()`` order of the
+    names (``cam_10`` before ``cam_2``; reference/formats.md §2.4). Returns the column index of
+    every (track, camera, axis) in DLTdv order — tracks in order of first appearance, cameras
+    by number — and the track names; raises :class:`FormatError` when the Argus names do not
+    give every track both axes of cameras 1..``n_cameras`` exactly once.
+    """
+    matches = [_ARGUS_XY_RE.match(h) for h in header]
+    if not header or not all(matches):
+        return None
+    where: dict[tuple[str, int, str], int] = {}
+    names: list[str] = []
+    for j, m in enumerate(matches):
+        key = (m["name"], int(m["cam"]), m["axis"])
+        if key in where:
+            raise FormatError(f"{path}: column {header[j]!r} appears twice")
+        where[key] = j
+        if m["name"] not in names:
+            names.append(m["name"])
+    order = []
+    for name in names:
+        for cam in range(1, n_cameras + 1):
+            for axis in "xy":
+                if (name, cam, axis) not in where:
+                    raise FormatError(
+                        f"{path}: an Argus points file (columns {{track}}_cam_{{n}}_x/_y) "
+                        f"without '{name}_cam_{cam}_{axis}': every track needs x and y of "
+                        f"cameras 1..{n_cameras} (check the camera count against the "
+                        "calibration)")
+                order.append(where[(name, cam, axis)])
+    if len(order) != len(header):
+        raise FormatError(f"{path}: {len(header)} Argus columns, but {len(names)} track(s) of "
+                          f"{n_cameras} cameras make {len(order)}; check the camera count "
+                          "against the calibration")
+    return order, names
 
 
 def read_dltdv_points(
@@ -443,7 +495,12 @@ def read_dltdv_points(
     index_base: int = 1,
     image_height=None,
 ) -> DltdvPoints:
-    """Read a DLTdv ``xypts.csv`` and convert its pixels to OpenCV pixels.
+    """Read a DLTdv ``xypts.csv`` (or Argus Clicker ``-xypts.csv``) as OpenCV pixels.
+
+    An Argus file is recognised by its ``{track}_cam_{n}_x/_y`` column names, reordered by
+    camera number (Argus writes ``cam_10`` before ``cam_2``) and read in Argus' fixed
+    convention (origin bottom-left, x from 0; reference/formats.md §2.9), which
+    ``origin``/``index_base`` must then leave at their defaults.
 
     Parameters
     ----------
@@ -476,6 +533,21 @@ def read_dltdv_points(
     header, data = _parse_table(path, _read_text(path, "DLTdv points"), n_header=1)
     if data.shape[0] == 0:
         raise FormatError(f"{path}: the points file has a header but no rows (no frames)")
+    argus = _argus_layout(path, header, n_cameras)
+    if argus is not None:
+        if (origin, index_base) != ("bottom-left", 1):
+            raise FormatError(f"{path}: an Argus points file is always in Argus' convention "
+                              "(origin bottom-left, x from 0); it cannot be read as origin "
+                              f"{origin!r}, first pixel centre {index_base}: leave --origin at "
+                              "its default")
+        order, names = argus
+        data = data[:, order].copy()
+        # Argus x is OpenCV's x (0-based), its y is H - OpenCV y, which is DLTdv 5-7's y:
+        # shift x by one to DLTdv 5-7's convention and read on as such (file_uv() then gives
+        # the DLTdv pixels that an easyWand DLT expects)
+        data[:, 0::2] += 1.0
+        header = [f"{n}_cam{c}_{a}" for n in names for c in range(1, n_cameras + 1)
+                  for a in "XY"]
     per_point = 2 * n_cameras
     if len(header) == 0 or len(header) % per_point:
         raise FormatError(
@@ -513,7 +585,8 @@ def read_dltdv_points(
         heights = np.broadcast_to(np.asarray(image_height, dtype=float), (n_cameras,)).copy()
     uv = pixels_to_opencv(raw, image_height=None if heights is None else heights[:, None],
                           origin=origin, index_base=index_base)
-    return DltdvPoints(tuple(names), uv, origin, index_base, heights)
+    return DltdvPoints(tuple(names), uv, origin, index_base, heights,
+                       "Argus" if argus is not None else "DLTdv")
 
 
 def write_dltdv_points(

@@ -153,7 +153,7 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
                                   index_base=0) for c in range(n_cam))
     rig = CameraRig(cameras)
     return _recording(points, pts.names, uv, rig, coefs_cv, marker_map=marker_map, fps=fps,
-                      origin=origin, index_base=index_base, valid_markers=valid_markers,
+                      origin=origin, convention=pts.pixel_convention, valid_markers=valid_markers,
                       segments=segments, sigma_px=sigma_px, undistorted=profiles is not None)
 
 
@@ -189,13 +189,13 @@ def _load_points_with_rig(points, calibration, fmt: str, *, profile, marker_map,
         except CalibrationError:    # the world origin in a focal plane: no DLT, none needed
             coefs = None
     return _recording(points, pts.names, pts.uv, rig, coefs, marker_map=marker_map, fps=fps,
-                      origin=origin, index_base=index_base, valid_markers=valid_markers,
+                      origin=origin, convention=pts.pixel_convention, valid_markers=valid_markers,
                       segments=segments, sigma_px=sigma_px, undistorted=0,
                       calibration_format=cal.format,
                       calibration_pixel_convention=cal.pixel_convention)
 
 
-def _recording(points, names, uv, rig, coefs, *, marker_map, fps, origin, index_base,
+def _recording(points, names, uv, rig, coefs, *, marker_map, fps, origin, convention,
                valid_markers, segments, sigma_px, undistorted, **attrs) -> Recording:
     """The Recording of points ``uv (frame, camera, landmark, 2)`` (OpenCV pixels) named
     ``names``, after the marker map."""
@@ -220,7 +220,7 @@ def _recording(points, names, uv, rig, coefs, *, marker_map, fps, origin, index_
         np.where(seen, int(schema.Source.IMPORTED), int(schema.Source.NONE)),
         frames=frames, fps=float(fps) if fps else 1.0, cameras=rig.names, markers=markers,
         title=f"imported from {Path(points).name}", source_file=str(Path(points).name),
-        pixel_convention_of_file=f"origin {origin}, first pixel centre {index_base}",
+        pixel_convention_of_file=convention,
         undistorted=int(undistorted), **attrs)
     return Recording(rig=rig, observations=obs, dlt_coefficients=coefs,
                      landmarks=tuple(landmarks), origin=origin, custom_markers=custom)
