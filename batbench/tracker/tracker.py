@@ -213,8 +213,12 @@ class Tracker:
                                   process_noise=ProcessNoise.for_model(self.model.name))
         self._set_dynamics()
         self._obs = self._align_observations(observations, sequence)
+        self._blas_depth = 0
         if personalise and animal is None:
-            self._personalise(required=personalise is True)
+            # its least squares and normal equations are as small as the filter's: one BLAS
+            # thread, like tracking (unlimited, a batch's workers would also fight over cores)
+            with self._blas_limits():
+                self._personalise(required=personalise is True)
         self._h = _MeasurementModel(self.model, self.rig, self.layout,
                                     limits=self.model.limits if self.config.enforce_limits
                                     else None)
@@ -237,7 +241,6 @@ class Tracker:
         self._stage = "new"
         self._pending = None        # measurements of the frame being processed
         self.smoothed: xr.Dataset | None = None
-        self._blas_depth = 0
         if self.config.noise_from_data and (personalise or animal is not None):
             # learning the animal from the recording (or given it): learn the noise as well
             self.calibrate_noise()
