@@ -148,6 +148,10 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
                    help="images: track from the frames; markers: from observations.nc; "
                         "auto: images when the sequence has frames (default)")
     p.add_argument("--smooth", action="store_true", help="write the RTS-smoothed track")
+    p.add_argument("--cross-cov", action="store_true",
+                   help="with --smooth: also store the smoother's lag-one cross-covariance "
+                        "(as large again as the covariances; wingbeat frequencies then get "
+                        "their sigma from three frames' poses jointly)")
     p.add_argument("--start", type=int, metavar="F", help="first frame (initialised there)")
     p.add_argument("--stop", type=int, metavar="F", help="stop before this frame")
     p.add_argument("--points", metavar="XYPTS.csv", help="DLTdv digitised points")
@@ -221,6 +225,8 @@ def _track(args: argparse.Namespace) -> int:
     from batbench.tracker import Tracker, TrackerConfig
 
     _check_track_outputs(args)
+    if args.cross_cov and not args.smooth:
+        raise InputError("--cross-cov is the smoother's: give --smooth as well")
     model = load(args.model)
     config = TrackerConfig(allow_unobserved=args.allow_unobserved, prior=args.prior)
     if args.individual is not None and not args.dlc:
@@ -297,7 +303,7 @@ def _track(args: argparse.Namespace) -> int:
     tracker.run(stop=args.stop, progress=not args.quiet)
     ds = tracker.ds
     if args.smooth:
-        ds = tracker.smooth()
+        ds = tracker.smooth(cross_cov=args.cross_cov)
     quality = fit_warnings + validate.track_warnings(ds)
     validate.raise_or_record(ds, quality, force=args.force)
     gaps = validate.record_gaps(ds)

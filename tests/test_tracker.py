@@ -325,3 +325,34 @@ def test_restart_after_divergence_recovers_the_animal():
     tracker.initialize()
     ds = tracker.run(stop=90, progress=False)
     assert ds.restarted.sum() == 0 and ds.diverged.values[80:90].sum() >= 5
+
+
+def test_smoother_cross_covariance_is_the_joint_posteriors(sequence):
+    """smooth(cross_cov=True) changes no estimate (bit for bit) and adds Cov(x_k, x_k+1) =
+    G_k P_k+1^s: each pair of frames' joint covariance is then positive semi-definite (over the
+    entries the unit-quaternion projection leaves alone: it shrinks P_k^s after the step), and
+    its correlation is close to 1 for the slowly moving body (the frames move together)."""
+    t = Tracker(sequence)
+    t.initialize()
+    t.run(stop=12, progress=False)
+    plain = t.smooth()
+    joint = t.smooth(cross_cov=True)
+    assert "cross_cov" not in plain
+    for name in ("state_mean", "chol_cov", "q", "q_std"):
+        np.testing.assert_array_equal(joint[name].values, plain[name].values)
+    frames = range(t.initial_frame, t.frame)
+    C = joint["cross_cov"].values
+    assert np.isnan(C[t.frame]).all() and np.isfinite(C[list(frames)]).all()
+    L = joint["chol_cov"].values
+    states = [str(s) for s in joint.state.values]
+    free = [i for i, s in enumerate(states) if not s.startswith(("body_q", "d_body_q"))]
+    free2 = np.r_[free, np.add(free, len(states))]
+    for k in frames:
+        G = t._record(k).smoother_gain
+        np.testing.assert_allclose(C[k], G @ (L[k + 1] @ L[k + 1].T), rtol=1e-12,
+                                   atol=1e-12 * np.abs(C[k]).max())
+        P0, P1 = L[k] @ L[k].T, L[k + 1] @ L[k + 1].T
+        pair = np.block([[P0, C[k]], [C[k].T, P1]])[np.ix_(free2, free2)]
+        assert np.linalg.eigvalsh(0.5 * (pair + pair.T)).min() > -1e-9 * np.trace(pair)
+        i = states.index("body_x")
+        assert C[k][i, i] / np.sqrt(P0[i, i] * P1[i, i]) > 0.9

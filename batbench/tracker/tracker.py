@@ -1161,13 +1161,29 @@ class Tracker:
         :func:`predict`)."""
         return predict_with_record(self._posterior(k), self._F, self._chol_q, scheme=self.scheme)
 
-    def smooth(self) -> xr.Dataset:
+    def smooth(self, *, cross_cov: bool = False) -> xr.Dataset:
         """Unscented RTS smoothing of everything tracked since initialisation.
 
         One backward pass, frame by frame: each prediction's record (gain, backward factor) is
         made from its posterior when the pass reaches it and dropped after, and the smoothed
         frames are written into a copy-on-write snapshot of the track's storage, so a long
         flight holds its filtered track and the smoothed estimates, nothing twice.
+
+        Parameters
+        ----------
+        cross_cov : bool
+            Also return the lag-one cross-covariance of the smoothed states, ``cross_cov(frame,
+            state, state_col) = Cov(x_k, x_{k+1} | all frames) = G_k P_{k+1}^s`` (the RTS
+            gain times the next frame's smoothed covariance; Särkkä 2013, §8.2 and ex. 8.3;
+            NaN on the last frame of each smoothed piece). With it the posterior of any
+            frames jointly is known (the smoothed states form a Gauss-Markov chain), which
+            quantities of several frames need: :func:`batbench.analysis.wingbeats` times the
+            wingbeat from three frames' poses. It costs as much as ``chol_cov`` again (86 kB a
+            frame at bat52's 106 states, held in memory, not stored as a triangle), so it is
+            asked for. The smoothed estimates are the same either way, bit for bit. The
+            constraint's projection of frame ``k``'s estimate (unit quaternion, joint limits)
+            is not carried into ``C_k``: where it acts, a pair's joint covariance can be
+            slightly indefinite (``wingbeats`` uses one wing's joints, and clips).
 
         Returns
         -------
@@ -1184,6 +1200,8 @@ class Tracker:
         ends = [*starts[1:], self._index + 1]
         store = self._arrays.snapshot()
         observed = self._arrays["observed_uv"]
+        n_x = self.layout.n_state
+        cross = np.full((self.n_frames, n_x, n_x), np.nan) if cross_cov else None
         with self._blas_limits():
             for start, end in zip(starts, ends, strict=True):
                 if end - start < 2:
@@ -1194,12 +1212,21 @@ class Tracker:
                 self._write_posterior(end - 1, following, observed[end - 1], store=store)
                 for k in range(end - 2, start - 1, -1):
                     record = self._record(k)
+                    if cross is not None:
+                        lower = following.chol_cov
+                        cross[k] = record.smoother_gain @ (lower @ lower.T)
                     following = smooth_step(
                         self._arrays["state_mean"][k], record.smoother_gain,
                         record.predicted.mean, record.chol_backward_cov, following,
                         constraint=self._constraint, step=k - start)
                     self._write_posterior(k, following, observed[k], store=store)
         out = self.ds.copy(deep=False)
+        if cross is not None:
+            out["cross_cov"] = (("frame", "state", "state_col"), cross,
+                                {"long_name": "lag-one cross-covariance of the smoothed "
+                                              "states, Cov(x[frame], x[frame + 1])",
+                                 "comment": "units of the state entries (row: this frame, "
+                                            "column: the next)"})
         for name, var in self._store_variables(store).items():
             out[name] = var.copy(deep=False)
             out[name].attrs.update(self._ds[name].attrs)
