@@ -32,7 +32,7 @@ from batbench.cameras import (
     projection_to_dlt,
 )
 from batbench.errors import CalibrationError
-from batbench.io.dltdv import distort_easywand, read_dlt_coefficients, read_easywand_profile
+from batbench.io.dltdv import distort_easywand, read_dlt_with_sizes
 
 __all__ = ["ArgusCalibration", "read_argus_calibration", "argus_to_opencv_matrix",
            "ARGUS_PIXEL_CONVENTION"]
@@ -119,19 +119,11 @@ def read_argus_calibration(path, *, profile=None, size=None) -> ArgusCalibration
         counts that differ, no image size, a DLT whose intrinsics disagree with the profile's.
     """
     path = Path(path)
-    coefs = read_dlt_coefficients(path)
+    coefs, profiles, sizes = read_dlt_with_sizes(
+        path, profile=profile, size=size,
+        missing_size_hint="an Argus DLT needs the image size (its y axis starts at the bottom "
+                          "edge): give the camera profile or the size W H")
     n_cam = coefs.shape[0]
-    profiles = read_easywand_profile(profile) if profile is not None else None
-    if profiles is not None and len(profiles) != n_cam:
-        raise CalibrationError(f"{profile}: {len(profiles)} camera profiles but {path} has "
-                               f"{n_cam} cameras")
-    if profiles is not None:
-        sizes = [(p.width, p.height) for p in profiles]
-    elif size is not None:
-        sizes = [tuple(int(v) for v in size)] * n_cam
-    else:
-        raise CalibrationError(f"{path}: an Argus DLT needs the image size (its y axis starts "
-                               "at the bottom edge): give the camera profile or the size W H")
     cameras, coefs_cv = [], []
     for c in range(n_cam):
         w, h = sizes[c]

@@ -145,7 +145,7 @@ def read_any_calibration(path, *, profile=None, size=None,
     """
     from batbench.io.argus import read_argus_calibration
     from batbench.io.calibration import read_calibration
-    from batbench.io.dltdv import read_dlt_coefficients, read_easywand_profile
+    from batbench.io.dltdv import read_dlt_with_sizes
     from batbench.io.opencv_yaml import read_opencv_calibration
 
     path = Path(path)
@@ -160,25 +160,17 @@ def read_any_calibration(path, *, profile=None, size=None,
     if fmt == "argus-dlt":
         cal = read_argus_calibration(path, profile=profile, size=size)
         return LoadedCalibration(cal.rig, fmt, cal.pixel_convention, path)
-    coefs = read_dlt_coefficients(path)
+    coefs, profiles, sizes = read_dlt_with_sizes(
+        path, profile=profile, size=size,
+        missing_size_hint="a DLT needs the image size (its y axis starts at the bottom edge): "
+                          "give the camera profile or the size W H")
     n_cam = coefs.shape[0]
-    if profile is not None:
-        profiles = read_easywand_profile(profile)
-        if len(profiles) != n_cam:
-            raise CalibrationError(f"{profile}: {len(profiles)} camera profiles but {path} has "
-                                   f"{n_cam} cameras")
-        if any(p.has_distortion for p in profiles):
-            raise CalibrationError(
-                f"{profile}: easyWand distortion is defined on DLTdv's digitised pixels "
-                "(bottom-left, 1-based), so it cannot be attached to a camera for other "
-                "points; undistort the video first, or track DLTdv points with --points "
-                f"{path.name} --profile {Path(profile).name}")
-        sizes = [(p.width, p.height) for p in profiles]
-    elif size is not None:
-        sizes = [tuple(int(v) for v in size)] * n_cam
-    else:
-        raise CalibrationError(f"{path}: a DLT needs the image size (its y axis starts at the "
-                               "bottom edge): give the camera profile or the size W H")
+    if profiles is not None and any(p.has_distortion for p in profiles):
+        raise CalibrationError(
+            f"{profile}: easyWand distortion is defined on DLTdv's digitised pixels "
+            "(bottom-left, 1-based), so it cannot be attached to a camera for other "
+            "points; undistort the video first, or track DLTdv points with --points "
+            f"{path.name} --profile {Path(profile).name}")
     heights = np.array([h for _, h in sizes], dtype=float)
     coefs_cv = dlt_change_convention(coefs, image_height=heights, from_origin="bottom-left",
                                      from_index_base=1)

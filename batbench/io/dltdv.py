@@ -36,6 +36,8 @@ __all__ = [
     "read_dlt_coefficients",
     "write_dlt_coefficients",
     "read_easywand_profile",
+    "DltWithSizes",
+    "read_dlt_with_sizes",
     "undistort_easywand",
     "distort_easywand",
     "read_dltdv_points",
@@ -297,6 +299,68 @@ def read_easywand_profile(path) -> list[EasyWandProfile]:
     if not out:
         raise CalibrationError(f"{path}: no profile rows")
     return out
+
+
+class DltWithSizes(NamedTuple):
+    """DLT coefficients with the image size of every camera (from :func:`read_dlt_with_sizes`).
+
+    Attributes
+    ----------
+    coefs : (C, 11) ndarray
+        As :func:`read_dlt_coefficients` returns them (the file's pixel convention).
+    profiles : list of EasyWandProfile or None
+        One per camera, in file order, when a profile was given.
+    sizes : list of (width, height)
+        Image size of every camera, px.
+    """
+
+    coefs: np.ndarray
+    profiles: list[EasyWandProfile] | None
+    sizes: list[tuple[int, int]]
+
+
+def read_dlt_with_sizes(path, *, profile=None, size=None, missing_size_hint: str) -> DltWithSizes:
+    """Read DLT coefficients and the per-camera image sizes from a profile or one given size.
+
+    A DLT in DLTdv/easyWand/Argus pixels has its y axis at the bottom edge, so converting it to
+    OpenCV pixels needs every camera's image height: the profile's sizes win; else ``size``
+    serves all cameras; else it is an error, before any work is done.
+
+    Parameters
+    ----------
+    path : str or Path
+        The 11 x C coefficient CSV (see :func:`read_dlt_coefficients`).
+    profile : str or Path, optional
+        easyWand/DLTdv camera profile, one row per camera.
+    size : (width, height), optional
+        Image size of every camera, px, when no profile is given.
+    missing_size_hint : str, keyword-only
+        What the caller's user should do when neither gives the size (it follows
+        ``"<path>: "`` in the error), e.g. which command-line options to pass.
+
+    Returns
+    -------
+    DltWithSizes
+
+    Raises
+    ------
+    CalibrationError
+        As :func:`read_dlt_coefficients` and :func:`read_easywand_profile`; a profile whose
+        camera count differs from the coefficients'; no image size.
+    """
+    coefs = read_dlt_coefficients(path)
+    n_cam = coefs.shape[0]
+    profiles = read_easywand_profile(profile) if profile is not None else None
+    if profiles is not None and len(profiles) != n_cam:
+        raise CalibrationError(f"{profile}: {len(profiles)} camera profiles but {path} has "
+                               f"{n_cam} cameras")
+    if profiles is not None:
+        sizes = [(p.width, p.height) for p in profiles]
+    elif size is not None:
+        sizes = [tuple(int(v) for v in size)] * n_cam
+    else:
+        raise CalibrationError(f"{path}: {missing_size_hint}")
+    return DltWithSizes(coefs, profiles, sizes)
 
 
 def _profile_arrays(uv: np.ndarray, profile) -> tuple[np.ndarray, np.ndarray]:

@@ -21,9 +21,8 @@ from batbench.cameras import CameraRig, dlt_change_convention, dlt_to_camera, pi
 from batbench.errors import CalibrationError, FormatError
 from batbench.io.dltdv import (
     CustomMarker,
-    read_dlt_coefficients,
+    read_dlt_with_sizes,
     read_dltdv_points,
-    read_easywand_profile,
     read_marker_map,
     undistort_easywand,
 )
@@ -126,19 +125,11 @@ def load_dltdv_recording(points, calibration, *, profile=None, marker_map=None, 
                                      index_base=index_base, size=size,
                                      valid_markers=valid_markers, segments=segments,
                                      sigma_px=sigma_px)
-    coefs = read_dlt_coefficients(calibration)
+    coefs, profiles, sizes = read_dlt_with_sizes(
+        calibration, profile=profile, size=size,
+        missing_size_hint="the image size is unknown; give the easyWand profile (--profile) "
+                          "or the size (--size W H)")
     n_cam = coefs.shape[0]
-    profiles = read_easywand_profile(profile) if profile is not None else None
-    if profiles is not None and len(profiles) != n_cam:
-        raise CalibrationError(f"{profile}: {len(profiles)} camera profiles but {calibration} "
-                               f"has {n_cam} cameras")
-    if profiles is not None:
-        sizes = [(p.width, p.height) for p in profiles]
-    elif size is not None:
-        sizes = [tuple(int(v) for v in size)] * n_cam
-    else:
-        raise CalibrationError(f"{calibration}: the image size is unknown; give the easyWand "
-                               "profile (--profile) or the size (--size W H)")
     heights = np.array([h for _, h in sizes], dtype=float)
     pts = read_dltdv_points(points, n_cameras=n_cam, origin=origin, index_base=index_base,
                             image_height=heights if origin == "bottom-left" else None)
