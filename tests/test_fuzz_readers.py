@@ -287,3 +287,91 @@ def test_corpus_of_crashing_inputs(seeds, tmp_path, reader, content):
         return
     with pytest.raises(BatbenchError):
         read(path)
+
+
+# ------------------------------------------------------------------ video readers
+N_VIDEO_EXAMPLES = 300
+VIDEO_CHILD = Path(__file__).with_name("fuzz_video_child.py")
+
+
+@pytest.fixture(scope="module")
+def video_seeds(tmp_path_factory):
+    """Small valid files of each video reader: 4 frames of 24 x 16 px (cine, MRAW), 32 x 24
+    px (FFV1 .mkv as batbench writes it, MJPG .avi as many labs' cameras do)."""
+    import cv2
+    import pyMRAW
+    from cine_fixture import write_cine
+
+    from batbench.io import write_video
+
+    d = tmp_path_factory.mktemp("video_seeds")
+    rng = np.random.default_rng(5)
+    write_cine(d / "cam.cine", rng.integers(0, 4096, size=(4, 16, 24)), real_bpp=12)
+    pyMRAW.save_mraw(rng.integers(0, 4096, size=(4, 16, 24)).astype(np.uint16),
+                     str(d / "cam.cih"), bit_depth=16, info_dict={"Record Rate(fps)": 2000})
+    frames = [np.full((24, 32), 40 * k + 20, np.uint8) for k in range(4)]
+    write_video(d / "cam.mkv", frames, fps=100)
+    writer = cv2.VideoWriter(str(d / "cam.avi"), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"),
+                             100, (32, 24), isColor=False)
+    for f in frames:
+        writer.write(f)
+    writer.release()
+    return d
+
+
+VIDEO_KINDS = {"cine (pycine)": ("cine", "cam.cine"),
+               "MRAW .cih header (pyMRAW)": ("mraw-header", "cam.cih"),
+               "MRAW .mraw data (pyMRAW)": ("mraw-data", "cam.cih"),
+               "FFV1 .mkv (OpenCV)": ("video", "cam.mkv"),
+               "MJPG .avi (OpenCV)": ("video", "cam.avi")}
+
+
+@pytest.fixture(scope="module")
+def video_fuzz(video_seeds, tmp_path_factory):
+    """Fuzz every video reader in one child process (one interpreter start for all).
+
+    Returns ``{reader: counts}`` for the readers it finished; for the one it was on when it
+    failed (an exception other than a named error, or a crash) or timed out, ``("failed",
+    message)`` or ``("hung", message)`` naming the input; readers after that one are missing.
+    """
+    import json
+    import subprocess
+    import sys
+
+    work = tmp_path_factory.mktemp("video_fuzz")
+    args = [f"{kind}={video_seeds / name}" for kind, name in VIDEO_KINDS.values()]
+    cmd = [sys.executable, str(VIDEO_CHILD), str(work), str(N_VIDEO_EXAMPLES), *args]
+    log = work / "current_case.txt"
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        stdout, failure = done.stdout, None
+        if done.returncode != 0:
+            failure = ("failed", f"exit {done.returncode} (negative: killed by that signal) "
+                                  f"on {log.read_text() if log.is_file() else '(no case)'}\n"
+                                  f"{done.stderr[-3000:]}")
+    except subprocess.TimeoutExpired as exc:
+        stdout = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
+        failure = ("hung", f"timed out on {log.read_text() if log.is_file() else '(no case)'}")
+    results = {}
+    for line in stdout.splitlines():
+        if line.startswith("{"):
+            row = json.loads(line)
+            results[row.pop("reader")] = row
+    if failure is not None:
+        unfinished = [r for r, a in zip(VIDEO_KINDS, args, strict=True) if a not in results]
+        results[unfinished[0] if unfinished else "?"] = failure
+    return {r: results.get(a, results.get(r)) for r, a in zip(VIDEO_KINDS, args, strict=True)}
+
+
+@pytest.mark.parametrize("reader", list(VIDEO_KINDS))
+def test_video_readers_raise_only_named_errors(video_fuzz, reader):
+    """Truncated or byte-flipped video files open and read every frame as uint8 (H, W) of the
+    reader's size, or raise a named error. The readers run in a child process, so that a
+    crash of their C code (a signal) or a hang (the timeout) fails this test, naming the
+    input, instead of ending the session."""
+    counts = video_fuzz[reader]
+    assert counts is not None, f"{reader} was not fuzzed: an earlier reader crashed or hung"
+    assert isinstance(counts, dict), f"{reader} {counts[0]}: {counts[1]}"
+    print(f"\nfuzzed {reader}: {counts['cases']} cases ({counts['named_errors']} named errors, "
+          f"{counts['read']} read)")
+    assert counts["cases"] >= N_VIDEO_EXAMPLES // 2, counts
