@@ -167,17 +167,18 @@ def test_shipped_prior_is_used_recorded_and_can_be_switched_off():
     # the paper's model: no prior, independent noise -> constant velocity, closed-form noise
     paper = Tracker(rig_seq, config=TrackerConfig(
         pose_prior=PosePrior(), process_noise=replace(noise, correlation=())))
-    assert isinstance(paper._F, LinearTransition) and paper._F.offset is None
-    np.testing.assert_array_equal(paper._F.matrix, transition_matrix(paper.layout, paper.dt))
+    assert isinstance(paper.transition, LinearTransition) and paper.transition.offset is None
+    np.testing.assert_array_equal(paper.transition.matrix,
+                                  transition_matrix(paper.layout, paper.dt))
     sig = [noise.for_dof(n) for n in MODEL.dof_names]
-    np.testing.assert_allclose(paper._chol_q, chol_process_noise(paper.layout, paper.dt, sig,
-                                                                 noise.scale))
+    np.testing.assert_allclose(paper.chol_process_noise,
+                               chol_process_noise(paper.layout, paper.dt, sig, noise.scale))
     # the prior's pull: a state at the typical posture with zero rates stays there
     m = np.zeros(tracker.layout.n_state)
     mean, _, _ = shipped.arrays(MODEL.joint_names)
     m[7:MODEL.n_q] = mean
     m[3] = 1.0
-    np.testing.assert_allclose(tracker._F(m)[7:MODEL.n_q], mean, atol=1e-15)
+    np.testing.assert_allclose(tracker.transition(m)[7:MODEL.n_q], mean, atol=1e-15)
     with pytest.raises(InputError, match="does not have"):
         Tracker(rig_seq, config=TrackerConfig(pose_prior=PosePrior(
             (("tail_wag", 0.0, 5.0, 100.0),))))

@@ -264,11 +264,11 @@ def test_streaming_smoother_equals_the_batch_smoother(sequence):
     def batch():
         idx = list(range(t.initial_frame, t.frame + 1))     # frame numbers = positions here
         posts = Gaussian(t.ds.state_mean.values[idx], t.ds.chol_cov.values[idx])
-        records = PredictionRecord.stack([t._record(k) for k in idx[:-1]])
-        return idx, batch_smooth(posts, records, constraint=t._constraint)
+        records = PredictionRecord.stack([t.prediction_record(k) for k in idx[:-1]])
+        return idx, batch_smooth(posts, records, constraint=t.pose_constraint)
 
     for k in range(t.initial_frame, t.frame):
-        record = t._record(k)
+        record = t.prediction_record(k)
         np.testing.assert_array_equal(record.predicted.mean, priors[k + 1].mean)
         np.testing.assert_array_equal(record.predicted.chol_cov, priors[k + 1].chol_cov)
     first = t.smooth()

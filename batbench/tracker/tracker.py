@@ -26,6 +26,7 @@ from batbench.features import mahalanobis_squared_2x2
 from batbench.filtering import (
     Gaussian,
     LinearTransition,
+    PredictionRecord,
     ScaledUnscentedTransform,
     iterated_update,
     predict_with_record,
@@ -1358,6 +1359,37 @@ class Tracker:
     def initial_frame(self) -> int | None:
         """Frame number of the initialisation (None before it)."""
         return None if self._init_index is None else int(self._obs[0][self._init_index])
+
+    @property
+    def transition(self) -> LinearTransition:
+        """The dynamics of one frame step, ``x_{k+1} = F x_k (+ offset)`` (the motion prior's
+        reversion towards the typical posture is the offset; ``None`` without a pose prior)."""
+        return self._F
+
+    @property
+    def chol_process_noise(self) -> np.ndarray:
+        """Lower Cholesky factor ``(n_state, n_state)`` of the process noise of one frame step
+        (state units: m, quaternion, rad, and their rates per second)."""
+        return self._chol_q
+
+    @property
+    def pose_constraint(self) -> PoseConstraint:
+        """The constraint applied to every posterior: unit quaternion, joint limits if
+        ``config.enforce_limits``."""
+        return self._constraint
+
+    def prediction_record(self, frame) -> PredictionRecord:
+        """What the smoother needs of the prediction from ``frame`` to the next: made again from
+        the frame's posterior, equal bit for bit to the forward pass's prediction.
+
+        Raises
+        ------
+        InputError
+            ``frame`` is not a frame of this sequence.
+        TrackerStateError
+            ``frame`` has not been tracked.
+        """
+        return self._record(self._frame_index(frame))
 
     @property
     def corrections(self) -> tuple:
