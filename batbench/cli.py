@@ -576,6 +576,27 @@ def build_parser(commands=COMMANDS) -> argparse.ArgumentParser:
     return parser
 
 
+def run_command(argv) -> int:
+    """Run one ``batbench`` command line in this process, letting every exception through.
+
+    For scripts and tests that want the named error itself rather than :func:`main`'s exit
+    code and message; no signal handlers are installed.
+
+    Parameters
+    ----------
+    argv : list of str
+        The arguments after ``batbench``, e.g. ``["prior", "estimate", "a.nc", "--out",
+        "p.toml"]``.
+
+    Returns
+    -------
+    int
+        The command's exit code (0 on success).
+    """
+    args = build_parser().parse_args(argv)
+    return int(args._command.run(args) or 0)
+
+
 def main(argv=None) -> int:
     """Entry point of the ``batbench`` console script; returns the exit code.
 

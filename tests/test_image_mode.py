@@ -245,15 +245,16 @@ def test_a_wide_prediction_neither_blocks_nor_steals_from_narrow_ones():
     one_pass = refine_markers(image, uv, cov, config=ImageConfig().corners)
     assert one_pass.reason[0] == CornerReason.AMBIGUOUS
     evidence = ImageEvidence()
-    narrow = evidence._narrow(cov[None])[0]
-    assert narrow.tolist() == [True, False, False]
-    m = evidence._refine(image, uv, cov, narrow, ~narrow)
+    limit = evidence.config.corners.max_half_window / evidence.config.corners.window_scale
+    # the default limit between narrow and wide: marker 0 (sd 0.5 px) narrow, 1 and 2 wide
+    assert evidence.config.wide_sigma is None and 0.5 < limit < 10
+    m = evidence.refine_corners(image, uv, cov)
     assert m.found.tolist() == [True, True, True]
     np.testing.assert_allclose(m.uv, [[20.3, 30.6], [28.7, 30.2], [85.0, 85.0]], atol=0.2)
     # a wide prediction centred on a dot a narrow marker measured does not take it
     uv_steal = uv.copy()
     uv_steal[1] = [20.5, 30.5]
-    m = evidence._refine(image, uv_steal, cov, narrow, ~narrow)
+    m = evidence.refine_corners(image, uv_steal, cov)
     assert m.found[0] and not m.found[1] and m.reason[1] == CornerReason.AMBIGUOUS
 
 

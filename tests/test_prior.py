@@ -11,12 +11,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from batbench.cli import main
+from batbench.cli import main, run_command
 from batbench.errors import InputError
 from batbench.model import load
 from batbench.sim import FlightConfig, wingbeat
 from batbench.tracker import PosePrior, ProcessNoise, TrackerConfig
-from batbench.tracker.config import _shipped_table
 from batbench.tracker.prior import MotionPrior, estimate_motion_prior, read_prior
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -34,12 +33,11 @@ def test_library_estimators_reproduce_the_shipped_prior(benchmarks):
     model = load("bat52")
     flights = emp.training_flights(model)
     prior = estimate_motion_prior(flights, model.dof_names, 1000.0)
-    noise = _shipped_table("process_noise", "bat52")
-    pose = _shipped_table("pose_prior", "bat52")
-    assert dict(prior.process_noise.per_dof) == noise["per_dof"]
-    shipped_pairs = [(a, b, round(r, 3)) for a, b, r in noise["correlation"]["pairs"]]
+    noise = ProcessNoise.for_model("bat52")            # as the shipped TOML files give them
+    assert dict(prior.process_noise.per_dof) == dict(noise.per_dof)
+    shipped_pairs = [(a, b, round(r, 3)) for a, b, r in noise.correlation]
     assert [(a, b, round(r, 3)) for a, b, r in prior.process_noise.correlation] == shipped_pairs
-    assert prior.pose_prior.to_dict() == pose["per_dof"]
+    assert prior.pose_prior.to_dict() == PosePrior.for_model("bat52").to_dict()
 
 
 def _track_file(path, q, fps=1000.0, model="bat52"):
@@ -95,15 +93,8 @@ def test_prior_errors_are_named(tmp_path):
     _track_file(tmp_path / "a.nc", q)
     _track_file(tmp_path / "b.nc", q, fps=500.0)
     with pytest.raises(InputError, match="frame rates"):
-        main_raise(["prior", "estimate", str(tmp_path / "a.nc"), str(tmp_path / "b.nc"),
-                    "--out", str(tmp_path / "p.toml")])
-
-
-def main_raise(argv):
-    from batbench.cli import build_parser
-
-    args = build_parser().parse_args(argv)
-    return args._command.run(args)
+        run_command(["prior", "estimate", str(tmp_path / "a.nc"), str(tmp_path / "b.nc"),
+                     "--out", str(tmp_path / "p.toml")])
 
 
 def test_leave_one_flight_out_fast_version(benchmarks, capsys):

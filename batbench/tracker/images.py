@@ -407,6 +407,29 @@ class ImageEvidence:
         self.last = {"flow": flows, "fused": fused, "corners": corners}
         return uv, sigma, source
 
+    def refine_corners(self, image, uv, cov) -> CornerMeasurement:
+        """Corner measurements of one camera's predictions, the narrow ones first.
+
+        What :meth:`measure` does in each camera: predictions whose widest standard deviation
+        is at most ``config.wide_sigma`` are refined first; the wide ones then, and a wide one
+        whose corner lies within ``min_separation`` of a narrow one's is ambiguous (it does not
+        take the narrow marker's dot).
+
+        Parameters
+        ----------
+        image : (H, W) uint8 ndarray
+        uv : (M, 2) ndarray
+            Predicted positions, OpenCV px.
+        cov : (M, 2, 2) ndarray
+            Their covariances, px^2.
+
+        Returns
+        -------
+        CornerMeasurement
+        """
+        narrow = self._narrow(np.asarray(cov)[None])[0]
+        return self._refine(image, uv, cov, narrow, ~narrow)
+
     def _narrow(self, cov) -> np.ndarray:
         """``(C, M)`` True where the prediction's widest standard deviation <= ``wide_sigma``."""
         limit = self.config.wide_sigma
