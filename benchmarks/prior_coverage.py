@@ -23,10 +23,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from flight_kinds import simulate_flights
 
 from batbench.batch import track_many
 from batbench.io import open_sequence, open_track
-from batbench.sim import MANOEUVRES, FlightConfig, SimulationConfig, simulate
 from batbench.tracker.prior import estimate_prior_from_tracks
 
 JOINTS = slice(3, None)
@@ -52,10 +52,7 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         seeds = list(range(args.first_seed, args.first_seed + args.flights))
-        for k, seed in enumerate(seeds):
-            flight = FlightConfig(manoeuvres=(MANOEUVRES[k % 3],)) if k % 2 else FlightConfig()
-            simulate(tmp / "seq" / f"s{seed}", SimulationConfig(
-                n_frames=args.frames, seed=seed, flight=flight), progress=False)
+        simulate_flights(tmp / "seq", seeds, frames=args.frames)
         common = {"mode": "markers", "no_personalise": True, "allow_unobserved": True}
         shipped = track_many([{"name": f"s{s}", "sequence": str(tmp / "seq" / f"s{s}"),
                                "smooth": True} for s in seeds], tmp / "shipped",

@@ -24,11 +24,11 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+from flight_kinds import simulate_flights
 
 from batbench.analysis import PARAMETERS, wingbeats
 from batbench.batch import track_many
 from batbench.io import open_sequence, open_track
-from batbench.sim import MANOEUVRES, FlightConfig, SimulationConfig, simulate
 
 
 def paired(est, truth):
@@ -69,12 +69,8 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-        for k, seed in enumerate(seeds):
-            flight = FlightConfig(fps=args.fps, manoeuvres=(MANOEUVRES[k % 3],) if k % 2
-                                  else ())
-            simulate(tmp / f"s{seed}", SimulationConfig(
-                n_frames=args.frames, seed=seed, flight=flight,
-                size=(args.size, args.size)), progress=False)
+        simulate_flights(tmp, seeds, frames=args.frames, fps=args.fps,
+                         size=(args.size, args.size))
         result = track_many([{"name": f"s{s}", "sequence": str(tmp / f"s{s}")} for s in seeds],
                             tmp / "tracks", workers=args.workers, progress=False,
                             defaults={"mode": "markers", "smooth": True,
