@@ -26,7 +26,6 @@ from batbench.io import (
     read_calibration,
     read_dltdv_points,
     write_dlt_coefficients,
-    write_dltdv_points,
 )
 from batbench.sim import SimulationConfig, simulate
 from batbench.tracker import Tracker
@@ -52,23 +51,6 @@ def tracker(sequence):
     t.initialize()
     return t
 
-
-@pytest.fixture(scope="module")
-def dltdv_files(sequence, tmp_path_factory):
-    """The sequence's observations as DLTdv 5-7 files (bottom-left origin)."""
-    d = tmp_path_factory.mktemp("dltdv")
-    rig = sequence.rig
-    heights = np.array([c.size[1] for c in rig], dtype=float)
-    coefs = np.stack([camera_to_dlt(c, origin="bottom-left", index_base=1) for c in rig])
-    write_dlt_coefficients(d / "dltCoefs.csv", coefs)
-    uv = sequence.observations.uv.transpose("frame", "camera", "marker", "uv_axis").values
-    names = [f"pt{k + 1}" for k in range(uv.shape[2])]
-    write_dltdv_points(d / "xypts.csv", names, uv, origin="bottom-left", index_base=1,
-                       image_height=heights, axis_labels="XY")
-    lines = ["[markers]"] + [f'{n} = "{m}"' for n, m in
-                             zip(names, sequence.observations.marker.values, strict=True)]
-    (d / "map.toml").write_text("\n".join(lines) + "\n")
-    return d
 
 
 def _points_args(d, *extra):

@@ -5,15 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from batbench.cameras import camera_to_dlt
 from batbench.cli import main
 from batbench.io import (
     load_dltdv_recording,
     open_sequence,
     open_track,
     read_dltdv_xyz,
-    write_dlt_coefficients,
-    write_dltdv_points,
 )
 from batbench.sim import SimulationConfig, simulate
 from batbench.tracker.baseline import triangulate_markers
@@ -25,28 +22,6 @@ def sequence(tmp_path_factory):
     simulate(out, SimulationConfig(n_frames=40, seed=33), progress=False)
     return open_sequence(out)
 
-
-@pytest.fixture(scope="module")
-def dltdv_files(sequence, tmp_path_factory):
-    """The sequence's observations as another lab would hand them over: DLTdv 5-7 files."""
-    d = tmp_path_factory.mktemp("dltdv")
-    rig = sequence.rig
-    heights = np.array([c.size[1] for c in rig], dtype=float)
-    coefs = np.stack([camera_to_dlt(c, origin="bottom-left", index_base=1) for c in rig])
-    write_dlt_coefficients(d / "dltCoefs.csv", coefs)
-    obs = sequence.observations
-    uv = obs.uv.transpose("frame", "camera", "marker", "uv_axis").values
-    names = [f"pt{k + 1}" for k in range(uv.shape[2])]
-    write_dltdv_points(d / "xypts.csv", names, uv, origin="bottom-left", index_base=1,
-                       image_height=heights, axis_labels="XY")
-    lines = ["[markers]"] + [f'{n} = "{m}"' for n, m in zip(names, obs.marker.values,
-                                                            strict=True)]
-    (d / "map.toml").write_text("\n".join(lines) + "\n")
-    w, h = rig[0].size
-    (d / "profile.txt").write_text("".join(
-        f"{k + 1} {c.K[0, 0]:.6f} {w} {h} {c.K[0, 2] + 1:.6f} {h - c.K[1, 2]:.6f} 1 0 0 0 0 0\n"
-        for k, c in enumerate(rig)))
-    return d
 
 
 def test_track_sequence_markers_and_info(sequence, tmp_path, capsys):
