@@ -1,5 +1,6 @@
 """Shared pytest fixtures."""
 
+import importlib
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,18 @@ def realdata_dir() -> Path:
         pytest.skip(f"{path} absent: real-data oracles need ../shared/realdata beside the "
                     "repository")
     return path
+
+
+@pytest.fixture(scope="session")
+def benchmarks():
+    """Import a script of ``benchmarks/`` as a module: ``benchmarks("real_data")``.
+
+    The folder stays on ``sys.path`` for the session, as when the script runs (the scripts
+    import their siblings by name, e.g. ``from flight_kinds import KINDS``).
+    """
+    with pytest.MonkeyPatch.context() as mp:
+        mp.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+        yield importlib.import_module
 
 
 @pytest.fixture(scope="module")

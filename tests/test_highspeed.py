@@ -394,12 +394,8 @@ def test_sequence_checks_the_cine_clock(tmp_path):
         open_sequence(tmp_path / "gap")
 
 
-def test_video_read_speed_benchmark_fast_version(monkeypatch, capsys):
-    import importlib
-    from pathlib import Path
-
-    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    bench = importlib.import_module("video_read_speed")
+def test_video_read_speed_benchmark_fast_version(benchmarks, capsys):
+    bench = benchmarks("video_read_speed")
     assert bench.main(["--frames", "6", "--repeats", "1", "--size", "64", "48"]) == 0
     rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")][1:]
     assert len(rows) == 9 and all(ln.count("|") == 4 for ln in rows)

@@ -258,19 +258,8 @@ def test_a_wide_prediction_neither_blocks_nor_steals_from_narrow_ones():
     assert m.found[0] and not m.found[1] and m.reason[1] == CornerReason.AMBIGUOUS
 
 
-def _benchmark(name):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"_bench_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_ablation_benchmark_fast_version(sequence, capsys):
-    ablation = _benchmark("ablation")
+def test_ablation_benchmark_fast_version(benchmarks, sequence, capsys):
+    ablation = benchmarks("ablation")
     assert ablation.main(["--no-sample", "--seeds", "--sequence", str(sequence.path),
                           "--frames", "10", "--json"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
@@ -286,8 +275,8 @@ def test_ablation_benchmark_fast_version(sequence, capsys):
     assert len(out) == 2 + 4 + 1                         # header, one row each, the JSON
 
 
-def test_interaction_counts_lost_and_wrong_by_their_definitions(sequence):
-    ablation = _benchmark("ablation")
+def test_interaction_counts_lost_and_wrong_by_their_definitions(benchmarks, sequence):
+    ablation = benchmarks("ablation")
     truth = sequence.truth.isel(frame=slice(0, 3))
     dims = ("frame", "camera", "marker")
     uv = truth.uv.transpose(*dims, "uv_axis").values.copy()
@@ -306,12 +295,12 @@ def test_interaction_counts_lost_and_wrong_by_their_definitions(sequence):
     assert counts["lost_frame_fraction"] == 0.5           # frames 1 and 2 (0 is the clicks)
 
 
-def test_pipeline_speed_benchmark_runs(capsys):
+def test_pipeline_speed_benchmark_runs(benchmarks, capsys):
     from batbench.demo import SAMPLE
 
     if not (SAMPLE / "sequence.toml").is_file():
         pytest.skip(f"{SAMPLE} absent")
-    assert _benchmark("pipeline_speed").main(["--frames", "4", "--json"]) == 0
+    assert benchmarks("pipeline_speed").main(["--frames", "4", "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["frames_per_second"] > 0 and report["cameras"] == 4
     stages = report["breakdown_ms_per_frame"]

@@ -188,12 +188,8 @@ def test_track_cli_with_dlc(flight, dlc_files, tmp_path, capsys):
     assert int(ds.q.notnull().all("dof").sum()) >= 24
 
 
-def test_likelihood_sigma_benchmark_fast_version(monkeypatch, capsys, tmp_path):
-    import importlib
-    from pathlib import Path
-
-    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    bench = importlib.import_module("likelihood_sigma")
+def test_likelihood_sigma_benchmark_fast_version(benchmarks, capsys, tmp_path):
+    bench = benchmarks("likelihood_sigma")
     assert bench.main(["--frames", "60", "--figure", str(tmp_path / "f.png")]) == 0
     out = capsys.readouterr().out
     assert "mean |error|" in out and (tmp_path / "f.png").stat().st_size > 10_000

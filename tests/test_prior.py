@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,14 +15,6 @@ from batbench.model import load
 from batbench.sim import FlightConfig, wingbeat
 from batbench.tracker import PosePrior, ProcessNoise, TrackerConfig
 from batbench.tracker.prior import MotionPrior, estimate_motion_prior, read_prior
-
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
-
-@pytest.fixture
-def benchmarks(monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    return importlib.import_module
 
 
 def test_library_estimators_reproduce_the_shipped_prior(benchmarks):

@@ -9,10 +9,7 @@ message, and that the triangulation table is finite either way.
 
 from __future__ import annotations
 
-import importlib
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,16 +24,10 @@ from batbench.io import (
 )
 from batbench.sim import corridor_rig
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
 
 @pytest.fixture(scope="module")
-def real_data():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        yield importlib.import_module("real_data")
-    finally:
-        sys.path.remove(str(BENCHMARKS))
+def real_data(benchmarks):
+    return benchmarks("real_data")
 
 
 def _runs(mask):

@@ -8,8 +8,6 @@ repository); those tests skip, saying why, where the folder is absent.
 
 from __future__ import annotations
 
-import importlib
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,18 +16,13 @@ import pytest
 from batbench.model import load
 from batbench.sim import FlightConfig, wingbeat
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "brown_bat_3d"
 MODEL = load("bat52")
 
 
 @pytest.fixture(scope="module")
-def sr():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        yield importlib.import_module("sim_realism")
-    finally:
-        sys.path.remove(str(BENCHMARKS))
+def sr(benchmarks):
+    return benchmarks("sim_realism")
 
 
 @pytest.fixture(scope="module")

@@ -162,14 +162,11 @@ def test_realistic_flight_is_readable_and_records_its_settings(tmp_path):
     np.testing.assert_array_equal(again.frames("cam1", 2), seq.frames("cam1", 2))
 
 
-def test_image_realism_benchmark_fast_version(monkeypatch, capsys):
+def test_image_realism_benchmark_fast_version(benchmarks, capsys):
     """The benchmark tracks both kinds of image; realistic dots are measured less precisely."""
-    import importlib
     import json
-    from pathlib import Path
 
-    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    bench = importlib.import_module("image_realism")
+    bench = benchmarks("image_realism")
     bench.main(["--seeds", "21", "--frames", "6", "--size", "512", "512", "--json"])
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     by = {r["kind"]: r for r in report["results"]}
