@@ -44,19 +44,23 @@ __all__ = [
 SEQUENCE_FILE = "sequence.toml"
 
 
-def write_netcdf(ds: xr.Dataset, path, *, compression: int = 4) -> None:
+def write_netcdf(ds: xr.Dataset, path, *, compression: int = 4,
+                 chunks: dict[str, tuple[int, ...]] | None = None) -> None:
     """Write a Dataset to NetCDF-4 atomically (:func:`batbench.io.files.atomic_write`).
 
     A temporary file in the same folder, fsync'ed, then renamed; Ctrl-C and SIGTERM during the
     write are honoured once it is done (interrupting HDF5 mid-write deadlocked xarray's lock).
 
     Data variables are zlib-compressed (``compression`` 1–9, 0 for none); values are unchanged.
+    ``chunks`` gives the HDF5 chunk shape of some variables (default: netCDF's own choice).
     """
     path = Path(path)
     encoding = {}
     if compression:
         encoding = {name: {"zlib": True, "complevel": int(compression)}
                     for name, var in ds.data_vars.items() if var.dtype.kind in "fiub"}
+    for name, shape in (chunks or {}).items():
+        encoding.setdefault(name, {})["chunksizes"] = tuple(int(n) for n in shape)
     atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4",
                                                 encoding=encoding))
 

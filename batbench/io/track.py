@@ -24,12 +24,17 @@ def save_track(ds: xr.Dataset, path, *, chunk_bytes: int = CHUNK_BYTES) -> Path:
     An interrupted write never leaves a half-written file in place of a good one; variables are
     zlib-compressed losslessly (:func:`batbench.io.sequence.write_netcdf`). A per-frame variable
     larger than ``chunk_bytes`` (a long flight's ``chol_cov``: 92 kB a frame for bat52) is
-    written in blocks of frames through dask, so it is never held whole in memory; the file is
-    the same.
+    written in blocks of frames through dask, so it is never held whole in memory; the file
+    holds the same values. Its HDF5 chunks are those blocks: with netCDF's default chunks
+    ((667, 36, 36) for chol_cov) every block rewrote compressed chunks it shared with the next,
+    and saving 2000 frames took 15 s of CPU instead of 1.9 s.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_netcdf(_in_frame_blocks(ds, chunk_bytes), path)
+    blocked = _in_frame_blocks(ds, chunk_bytes)
+    chunks = {name: (var.chunks[0][0], *var.shape[1:]) for name, var in blocked.data_vars.items()
+              if var.chunks is not None and ds[name].chunks is None}
+    write_netcdf(blocked, path, chunks=chunks)
     return path
 
 
