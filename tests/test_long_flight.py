@@ -17,6 +17,11 @@ from batbench.io import open_sequence, save_track
 from batbench.tracker import Tracker
 
 N_TRACKED = 64           # one whole chunk of the frame store
+# The long flight's length: enough that a per-frame cost of untracked frames, or a whole
+# unpacked chol_cov while saving (92 kB a frame: 183 MB), would stand far above the bounds
+# below; 2000 rather than 6000 frames because saving under tracemalloc is slow (the 10 000-
+# frame flight is measured in benchmarks/long_flight.py).
+N_LONG = 2000
 
 
 @pytest.fixture(scope="module")
@@ -48,14 +53,14 @@ def _tracked_memory(seq, n_frames):
 
 def test_untracked_frames_cost_nothing_and_tracked_ones_little(sample, tmp_path):
     short, short_made, short_bytes, short_smooth = _tracked_memory(sample, 240)
-    long, long_made, long_bytes, long_smooth = _tracked_memory(sample, 6000)
+    long, long_made, long_bytes, long_smooth = _tracked_memory(sample, N_LONG)
     # the same frames tracked, the same numbers
     np.testing.assert_array_equal(long.ds.chol_cov[:N_TRACKED].values,
                                   short.ds.chol_cov[:N_TRACKED].values)
     assert np.isnan(long.ds.q.values[N_TRACKED:]).all()
-    # 5760 more frames not tracked cost their observations' arrays (uv, sigma, source in model
-    # marker order: 3.2 kB a frame) and nothing else (they used to cost 0.19 MB each)
-    assert long_made - short_made < 5760 * 3.5e3, (long_made, short_made)
+    # N_LONG - 240 more frames not tracked cost their observations' arrays (uv, sigma, source in
+    # model marker order: 3.2 kB a frame) and nothing else (they used to cost 0.19 MB each)
+    assert long_made - short_made < (N_LONG - 240) * 3.5e3, (long_made, short_made)
     assert abs(long_bytes - short_bytes) < 2**20, (long_bytes, short_bytes)
     # a tracked frame: its packed factor (107 states: 46 kB) and outputs (14 kB), not 190 kB
     per_frame = long_bytes / N_TRACKED
@@ -64,9 +69,10 @@ def test_untracked_frames_cost_nothing_and_tracked_ones_little(sample, tmp_path)
     # records of every frame and copies of the whole track
     assert long_smooth < 1.5 * long_bytes, (long_smooth, long_bytes)
     assert abs(long_smooth - short_smooth) < 2**20
-    # saving writes the big variables a block of frames at a time: the 6000 frames' chol_cov
-    # (550 MB unpacked) is never whole in memory, and the file holds the same numbers
+    # saving writes the big variables a block of frames at a time: the N_LONG frames' chol_cov
+    # (183 MB unpacked) is never whole in memory, and the file holds the same numbers
     smoothed = long.smoothed
+    whole = smoothed["chol_cov"].size * 8
     tracemalloc.start()
     try:
         base = tracemalloc.get_traced_memory()[0]
@@ -74,8 +80,8 @@ def test_untracked_frames_cost_nothing_and_tracked_ones_little(sample, tmp_path)
         saving = tracemalloc.get_traced_memory()[1] - base
     finally:
         tracemalloc.stop()
-    assert saving < 120 * 2**20, saving / 2**20
-    with xr.open_dataset(tmp_path / "long.nc") as back:          # lazily: not 550 MB
+    assert saving < 120 * 2**20 < whole, (saving / 2**20, whole / 2**20)
+    with xr.open_dataset(tmp_path / "long.nc") as back:          # lazily: not 183 MB
         for name in ("q", "chol_cov", "joint_angle_std", "observed_uv"):
             np.testing.assert_array_equal(back[name][:2 * N_TRACKED].values,
                                           smoothed[name][:2 * N_TRACKED].values)
