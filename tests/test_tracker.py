@@ -106,6 +106,24 @@ def test_stepwise_calls_equal_run_and_order_is_checked(sequence, tracked):
     assert np.isnan(stepper.ds.q.values[6:]).all()
 
 
+def test_run_and_iter_run_finish_a_half_done_cycle(sequence, tracked):
+    """After predict() (or predict() and measure()), run and iter_run first finish that frame."""
+    tracker, _ = tracked
+    a = Tracker(sequence)
+    a.initialize()
+    a.predict()
+    a.run(stop=4, progress=False)
+    b = Tracker(sequence)
+    b.initialize()
+    b.predict()
+    b.measure()
+    assert list(b.iter_run(stop=4)) == [1, 2, 3]
+    for t in (a, b):
+        assert t.frame == 3 and t.stage == "updated"
+        np.testing.assert_allclose(t.ds.q.values[:4], tracker.ds.q.values[:4], rtol=0,
+                                   atol=1e-9)
+
+
 def test_rewind_then_run_reproduces_the_track(sequence, tracked):
     tracker, _ = tracked
     again = Tracker(sequence)

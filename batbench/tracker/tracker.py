@@ -877,17 +877,25 @@ class Tracker:
             self.measure()
             return self.update()
 
+    def _finish_cycle(self) -> bool:
+        """Before running on: initialise a new tracker, or finish a half-done cycle (measure
+        and update after ``predict()``, update after ``measure()``); True if that tracked a
+        frame."""
+        if self._stage == "new":
+            self.initialize()
+        if self._stage not in ("predicted", "measured"):
+            return False
+        if self._stage == "predicted":
+            self.measure()
+        self.update()
+        return True
+
     def run(self, stop=None, *, progress=True):
         """Track frame after frame until ``stop`` (a frame number, exclusive; default: the end).
 
         Frames flagged as diverged are reported at the end (and in ``tracker.messages``).
         """
-        if self._stage == "new":
-            self.initialize()
-        if self._stage in ("predicted", "measured"):
-            if self._stage == "predicted":
-                self.measure()
-            self.update()
+        self._finish_cycle()
         last = self.n_frames if stop is None else self._frame_index(stop)
         n_before = len(self.messages)
         with self._blas_limits():
@@ -1303,12 +1311,7 @@ class Tracker:
             The frame number just tracked. Closing the generator (``break``) leaves the tracker
             at that frame, consistent; tracking can go on later from there.
         """
-        if self._stage == "new":
-            self.initialize()
-        if self._stage in ("predicted", "measured"):
-            if self._stage == "predicted":
-                self.measure()
-            self.update()
+        if self._finish_cycle():
             yield self.frame
         last = self.n_frames if stop is None else self._frame_index(stop)
         for _ in range(self._index + 1, last):
