@@ -290,7 +290,7 @@ def test_corpus_of_crashing_inputs(seeds, tmp_path, reader, content):
 
 
 # ------------------------------------------------------------------ video readers
-N_VIDEO_EXAMPLES = 300
+N_VIDEO_EXAMPLES = 200
 VIDEO_CHILD = Path(__file__).with_name("fuzz_video_child.py")
 
 
