@@ -74,7 +74,8 @@ def main(argv=None):
         result = track_many([{"name": f"s{s}", "sequence": str(tmp / f"s{s}")} for s in seeds],
                             tmp / "tracks", workers=args.workers, progress=False,
                             defaults={"mode": "markers", "smooth": True,
-                                      "no_personalise": True, "allow_unobserved": True})
+                                      "no_personalise": True, "allow_unobserved": True,
+                                      "cross_cov": True})
         assert not result.failed, result.table()
         for seed in seeds:
             seq = open_sequence(tmp / f"s{seed}")

@@ -119,6 +119,27 @@ def test_sigma_points_agree_with_monte_carlo():
         assert np.all(np.abs(sp[p].values - mc[p].values) < 0.2 * b), p
 
 
+def test_three_frame_events_sigma_points_agree_with_monte_carlo():
+    """With the smoother's cross-covariance the tops and bottoms come from three frames' poses
+    jointly: sigma points agree with Monte Carlo draws of that joint Gaussian, and the more the
+    frames' errors move together the smaller the timing's spread (none of it from rates)."""
+    ds, _ = flight_dataset(PERIODIC, sigma=(np.radians(0.5), np.radians(20.0)))
+    P = np.einsum("fij,fkj->fik", ds.chol_cov.values, ds.chol_cov.values)
+    stds = {}
+    for rho in (0.8, 0.98):
+        # Cov(x_k, x_k+1) = rho P: a stationary Gauss-Markov chain, Cov(x_k-1, x_k+1) = rho² P
+        joint = ds.assign(cross_cov=(("frame", "state", "state_col"), rho * P))
+        sp = wingbeats(joint)
+        mc = wingbeats(joint, WingbeatConfig(method="monte_carlo", n_samples=5000), rng=2)
+        assert sp.sizes["wingbeat"] == mc.sizes["wingbeat"] > 0
+        for p in ("frequency", "downstroke_ratio", "stroke_amplitude"):
+            a, b = sp[f"{p}_std"].values, mc[f"{p}_std"].values
+            assert np.all(a > 0)
+            np.testing.assert_allclose(a, b, rtol=0.15, err_msg=f"{p}, rho {rho}")
+        stds[rho] = float(np.median(sp.frequency_std))
+    assert stds[0.98] < 0.5 * stds[0.8]
+
+
 def test_phase_average_of_identical_wingbeats_has_no_spread():
     ds, _ = flight_dataset(PERIODIC)
     avg = phase_average(ds, angles=("shoulder_elevation", "elbow_flexion"))

@@ -13,8 +13,11 @@ track's joint angles with the animal's bone lengths and size factor:
   plane;
 * **top / bottom of the stroke**: the local maxima / minima of ``e`` (a downstroke runs from a
   top to the next bottom, the upstroke from there to the next top); a **wingbeat** runs from one
-  top to the next. Event times are sub-frame: the zero of ``de/dt`` near the extreme frame,
-  ``t* = t_k - de/dt(t_k) / (d2e/dt2)``, with ``de/dt`` from the state's joint rates;
+  top to the next. Event times are sub-frame: the vertex of the parabola through the
+  elevations of the extreme frame and its two neighbours, ``t* = t_k + dt (e_+ - e_-) /
+  (2 (2 e_k - e_+ - e_-))`` (the simulator's truth the same way); for a track without the
+  smoother's cross-covariance, the zero of ``de/dt`` near the extreme frame, ``t* = t_k -
+  de/dt(t_k) / (d2e/dt2)``, with ``de/dt`` from the state's joint rates;
 * **frequency** ``1 / (t_top,next - t_top)`` (Hz); **downstroke ratio** ``(t_bottom - t_top) /
   (t_top,next - t_top)``;
 * **stroke amplitude**: the angle (degrees) between the shoulder-to-landmark vectors at the top
@@ -30,9 +33,21 @@ track's joint angles with the animal's bone lengths and size factor:
 * **joint angles**: mean and range (max - min) of chosen joint angles over the wingbeat, degrees.
 
 **Uncertainty.** Each tracked frame has a Gaussian posterior marginal (``state_mean``,
-``chol_cov``: the smoothed marginal for a smoothed track). Stage one propagates the marginal of
-each *event* frame (top, bottom, mid-strokes) through the event's quantities (time, landmark
-vector, half-span and its rate) with sigma points ``m +- c L_i`` (``c = sqrt(3)``; the mean with
+``chol_cov``: the smoothed marginal for a smoothed track). A track smoothed with
+``batbench track --smooth --cross-cov`` also has the smoother's lag-one cross-covariance
+(``cross_cov``), which makes the smoothed frames' joint posterior known: a top or bottom is
+then timed from the poses of its three frames with their joint covariance (the frames' errors
+move together, so the slope ``e_+ - e_-`` is far better known than either frame). Without it
+the time comes from the extreme frame's joint rates, and its sigma from the rates' smoothed
+marginal, which is about twice the rates' real error (rms z 0.5 on the simulated flights
+against 0.9 for the poses: the constant-velocity model's white acceleration noise, with the
+prior's margin, says the rates are less known than they are for the smooth periodic
+wingbeat), so frequency and downstroke-ratio sigmas are then 1.7 times too cautious. The
+successive tops' errors are nearly independent (correlation -0.2 over 50 wingbeats), so
+taking them as independent is not what makes the difference. Stage one propagates the
+marginal of each *event* (the three frames of a top or bottom jointly, or the one event frame;
+the mid-strokes) through the event's quantities (time, landmark vector, half-span and its
+rate) with sigma points ``m +- c L_i`` (``c = sqrt(3)``; the mean with
 the unscented weights, the covariance by first- and second-order central differences, which is
 positive semi-definite and exact for linear maps: the second-order divided difference of
 Norgaard, Poulsen & Ravn 2000, Automatica 36:1627). Stage two propagates the events' Gaussians,
@@ -61,6 +76,8 @@ from batbench.errors import InputError
 __all__ = ["WingbeatConfig", "wingbeats", "phase_average", "elevation"]
 
 SIDES = ("left", "right")
+#: a smoothed track's lag-one cross-covariance ``Cov(x_k, x_{k+1})`` (frame, state, state_col)
+CROSS_COV = "cross_cov"
 _POINTS = ("shoulder", "wrist", "d3_tip")
 
 
@@ -269,11 +286,40 @@ def _extremes(e, config):
 
 # ------------------------------------------------------------------------------ the analysis
 def _posterior(ds):
-    """Per-frame state means and lower factors, or None for a truth file (no posterior)."""
+    """Per-frame state means, lower factors and lag-one cross-covariances (None when the track
+    has none), or None for a truth file (no posterior)."""
     if "state_mean" not in ds or "chol_cov" not in ds:
         return None
+    cross = (ds[CROSS_COV].transpose("frame", "state", "state_col").values
+             if CROSS_COV in ds else None)
     return (ds["state_mean"].transpose("frame", "state").values,
-            ds["chol_cov"].transpose("frame", "state", "state_col").values)
+            ds["chol_cov"].transpose("frame", "state", "state_col").values, cross)
+
+
+def _three_frame_cov(chol, cross, k, idx):
+    """Joint covariance of the entries ``idx`` of the states at frames ``k-1, k, k+1``.
+
+    The smoothed posterior of a linear-Gaussian state-space model is a Gauss-Markov chain:
+    ``x_{k-1} = m + G_{k-1} (x_k - m') + w`` with ``w`` independent of ``x_k .. x_n``, so with
+    the lag-one cross-covariances ``C_j = Cov(x_j, x_{j+1})`` the lag-two one is
+    ``Cov(x_{k-1}, x_{k+1}) = C_{k-1} P_k^{-1} C_k`` (the RTS smoother's gain is
+    ``G_{k-1} = C_{k-1} P_k^{-1}``). Returns None where a cross-covariance is missing (the
+    first or last frame of a smoothed piece).
+    """
+    c0, c1 = cross[k - 1], cross[k]
+    if not (np.isfinite(c0).all() and np.isfinite(c1).all()):
+        return None
+    P = [chol[j] @ chol[j].T for j in (k - 1, k, k + 1)]
+    # C_{k-1} P_k^{-1} C_k with P_k = L L^T: two triangular solves, no inverse formed
+    left = np.linalg.solve(chol[k], c0.T)                 # L^-1 C_{k-1}^T
+    right = np.linalg.solve(chol[k], c1)                  # L^-1 C_k
+    c02 = left.T @ right
+    ix = np.ix_(idx, idx)
+    blocks = [[P[0][ix], c0[ix], c02[ix]],
+              [c0[ix].T, P[1][ix], c1[ix]],
+              [c02[ix].T, c1[ix].T, P[2][ix]]]
+    cov = np.block(blocks)
+    return 0.5 * (cov + cov.T)
 
 
 def _truth_states(ds, geo):
@@ -291,6 +337,15 @@ def _side_indices(ds, side, geo):
     dofs = [str(d) for d in ds["dof"].values]
     joints = [k for k, d in enumerate(dofs) if d.startswith(f"{side}_")]
     idx = joints + list(geo.velocity[joints])
+    if geo.scale_index is not None:
+        idx.append(geo.scale_index)
+    return np.array(sorted(idx))
+
+
+def _pose_indices(ds, side, geo):
+    """State entries of the side's joint angles and the size factor (no rates)."""
+    dofs = [str(d) for d in ds["dof"].values]
+    idx = [k for k, d in enumerate(dofs) if d.startswith(f"{side}_")]
     if geo.scale_index is not None:
         idx.append(geo.scale_index)
     return np.array(sorted(idx))
@@ -319,6 +374,57 @@ def _event(kind, k, t_k, d2e, x, chol, idx, geo, config, rng):
         return _Event(k, kind, s.mean(0), np.atleast_2d(np.cov(s.T)), samples=s)
     mean, cov = _sigma_stats(quantities, m, L)
     return _Event(k, kind, mean, cov)
+
+
+def _vertex_event(k, t_k, dt, X, chol, cross, idx, geo, config, rng):
+    """Stage one for a top or bottom from the poses of frames ``k-1, k, k+1`` jointly.
+
+    The event is the vertex of the parabola through the elevations of the three frames,
+    ``delta = (e_+ - e_-) / (2 c)`` frames from ``k`` with ``c = 2 e_0 - e_+ - e_-`` (the
+    standard sub-frame peak interpolation), and the landmark vector is the parabola through the
+    three vectors at ``delta``. The curvature ``c`` is the posterior mean's, held fixed: its
+    error changes ``delta`` only in proportion to ``delta`` itself (under half a frame), while a
+    curvature drawn from the spread would put a noisy denominator into the timing. Only poses
+    and the size factor enter, no joint rate; the three frames' errors are strongly
+    correlated and taken with their joint covariance (:func:`_three_frame_cov`).
+    ``chol=None``: a truth file (no spread).
+    """
+    n_i = idx.size
+
+    def points(zs):
+        rs = []
+        for j in range(3):
+            full = np.broadcast_to(X[k - 1 + j], (*zs.shape[:-1], X.shape[1])).copy()
+            full[..., idx] = zs[..., j * n_i:(j + 1) * n_i]
+            q = full[..., :geo.n_q]
+            scale = None if geo.scale_index is None else full[..., geo.scale_index]
+            rs.append(geo.relative(q, scale))
+        return rs
+
+    m = np.concatenate([X[k - 1 + j][idx] for j in range(3)])
+    e_mean = [_elev(r) for r in points(m)]
+    curvature = 2 * e_mean[1] - e_mean[0] - e_mean[2]
+
+    def quantities(zs):
+        rs = points(zs)
+        delta = (_elev(rs[2]) - _elev(rs[0])) / (2 * curvature)
+        d = delta[..., None]
+        r = rs[1] + d * (rs[2] - rs[0]) / 2 + d**2 * (rs[2] - 2 * rs[1] + rs[0]) / 2
+        return np.concatenate([(t_k + delta * dt)[..., None], r], axis=-1)
+
+    if chol is None:
+        y = quantities(m[None])[0]
+        return _Event(k, "vertex", y, np.zeros((y.size, y.size)))
+    cov = _three_frame_cov(chol, cross, k, idx)
+    if cov is None:
+        return None
+    w, V = np.linalg.eigh(cov)          # nearly singular: the frames move together
+    L = V * np.sqrt(np.clip(w, 0, None))
+    if config.method == "monte_carlo":
+        s = _sample_stats(quantities, m, L, rng, config.n_samples)
+        return _Event(k, "vertex", s.mean(0), np.atleast_2d(np.cov(s.T)), samples=s)
+    mean, c = _sigma_stats(quantities, m, L)
+    return _Event(k, "vertex", mean, c)
 
 
 def _parameters(z, t_down, t_up):
@@ -425,9 +531,14 @@ def wingbeats(ds: xr.Dataset, config: WingbeatConfig | None = None, *, rng=0) ->
     for side in SIDES:
         geo = _Geometry(ds, side, config.landmark)
         if posterior is None:
-            X, chol = _truth_states(ds, geo), None
+            X, chol, cross = _truth_states(ds, geo), None, None
         else:
-            X, chol = posterior
+            X, chol, cross = posterior
+        # tops and bottoms from the poses of three frames jointly when their joint posterior is
+        # known (a truth file; a track smoothed with its cross-covariances), else from the
+        # state's joint rates at the extreme frame
+        three_frame = chol is None or cross is not None
+        pose_idx = _pose_indices(ds, side, geo)
         r, rate = geo.of_states(X)
         e = _elev(r)
         de = _elev_rate(r, rate)
@@ -455,12 +566,17 @@ def wingbeats(ds: xr.Dataset, config: WingbeatConfig | None = None, *, rng=0) ->
             located = [locate(a, "top"), locate(b, "bottom"), locate(c, "top")]
             if any(v is None for v in located) or not tracked[a:c + 1].all():
                 continue
-            ev_top = _event("top", a, a * dt, located[0][1], X[a], None if chol is None
-                            else chol[a], idx, geo, config, rng)
-            ev_bot = _event("bottom", b, b * dt, located[1][1], X[b], None if chol is None
-                            else chol[b], idx, geo, config, rng)
-            ev_next = _event("top", c, c * dt, located[2][1], X[c], None if chol is None
-                             else chol[c], idx, geo, config, rng)
+            if three_frame:
+                ev_top, ev_bot, ev_next = (
+                    _vertex_event(k, k * dt, dt, X, chol, cross, pose_idx, geo, config, rng)
+                    for k in (a, b, c))
+                if ev_top is None or ev_bot is None or ev_next is None:
+                    continue
+            else:
+                ev_top, ev_bot, ev_next = (
+                    _event(kind, k, k * dt, loc[1], X[k], chol[k], idx, geo, config, rng)
+                    for kind, k, loc in (("top", a, located[0]), ("bottom", b, located[1]),
+                                         ("top", c, located[2])))
             t0, t1, t2 = ev_top.mean[0], ev_bot.mean[0], ev_next.mean[0]
             kd, ku = mid_frame(t0, t1), mid_frame(t1, t2)
             if kd is None or ku is None:
