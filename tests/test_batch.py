@@ -23,11 +23,14 @@ N_FRAMES = 24
 
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory):
-    """Three small simulated sequence folders and a manifest naming them and a missing one."""
+    """Three small simulated sequence folders and a manifest naming them and a missing one.
+
+    Tracked in marker mode, so the frames are never read: 384 x 384 px renders seven times
+    fewer pixels than the default 1024 x 1024 (the rig's focal lengths follow the size)."""
     root = tmp_path_factory.mktemp("batch")
     for k, seed in enumerate((41, 42, 43)):
-        simulate(root / "seqs" / f"f{k}", SimulationConfig(n_frames=N_FRAMES, seed=seed),
-                 progress=False)
+        simulate(root / "seqs" / f"f{k}", SimulationConfig(n_frames=N_FRAMES, seed=seed,
+                                                            size=(384, 384)), progress=False)
     (root / "manifest.toml").write_text(
         '[defaults]\nmode = "markers"\nno_personalise = true\n\n'
         '[[flight]]\nname = "a"\nsequence = "seqs/f0"\n\n'
