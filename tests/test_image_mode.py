@@ -163,15 +163,19 @@ def test_flow_pyramids_are_reused_between_frame_pairs(sequence, tracked):
                                   tracker.ds.observed_uv.values[:12])
 
 
+CORRECTED = 10        # the frame corrected (left_d3_tip is visible in cam1 there)
+
+
 def test_correction_snaps_is_recorded_saved_and_survives_rewind(sequence, tmp_path):
     t = Tracker(sequence, mode="images")
     t.initialize()
-    t.run(stop=21, progress=False)
+    t.run(stop=CORRECTED + 1, progress=False)
     m, c = t.model.marker_names.index("left_d3_tip"), 1
-    before = t.ds.q.values[20].copy()
-    before_others = t.ds.observed_uv.values[20].copy()
-    truth_uv = sequence.truth.uv.sel(frame=20, camera="cam1", marker="left_d3_tip").values
-    assert sequence.truth.visible.sel(frame=20, camera="cam1", marker="left_d3_tip")
+    before = t.ds.q.values[CORRECTED].copy()
+    before_others = t.ds.observed_uv.values[CORRECTED].copy()
+    truth_uv = sequence.truth.uv.sel(frame=CORRECTED, camera="cam1",
+                                     marker="left_d3_tip").values
+    assert sequence.truth.visible.sel(frame=CORRECTED, camera="cam1", marker="left_d3_tip")
 
     # a click 2.5 px off the dot snaps onto it (refinement re-run on the frame's image)
     t.correct("cam1", "left_d3_tip", truth_uv + [2.0, -1.5])
@@ -180,15 +184,16 @@ def test_correction_snaps_is_recorded_saved_and_survives_rewind(sequence, tmp_pa
     assert np.linalg.norm(snapped - truth_uv) < 0.5
     # a deliberate offset, not snapped, moves the estimate
     t.correct("cam1", "left_d3_tip", truth_uv + [4.0, -3.0], sigma=0.3, snap=False)
-    after = t.ds.q.values[20].copy()
+    after = t.ds.q.values[CORRECTED].copy()
     assert not np.allclose(before, after)
     ds = t.ds
-    np.testing.assert_allclose(ds.observed_uv.values[20, c, m], truth_uv + [4.0, -3.0])
-    assert ds.observed_source.values[20, c, m] == Source.USER
+    np.testing.assert_allclose(ds.observed_uv.values[CORRECTED, c, m], truth_uv + [4.0, -3.0])
+    assert ds.observed_source.values[CORRECTED, c, m] == Source.USER
     others = np.ones(before_others.shape[:2], bool)
     others[c, m] = False
-    np.testing.assert_array_equal(ds.observed_uv.values[20][others], before_others[others])
-    assert ds.correction_frame.values.tolist() == [20, 20]
+    np.testing.assert_array_equal(ds.observed_uv.values[CORRECTED][others],
+                                  before_others[others])
+    assert ds.correction_frame.values.tolist() == [CORRECTED, CORRECTED]
     assert ds.correction_snapped.values.tolist() == [1, 0]
 
     path = t.save(tmp_path / "track.nc")
@@ -197,11 +202,11 @@ def test_correction_snaps_is_recorded_saved_and_survives_rewind(sequence, tmp_pa
     np.testing.assert_allclose(back.correction_uv.values[1], truth_uv + [4.0, -3.0])
     assert back.attrs["mode"] == "images"
 
-    t.rewind(12)
-    assert t.ds.correction_frame.values.tolist() == [20, 20]
-    t.run(stop=21, progress=False)
-    np.testing.assert_allclose(t.ds.q.values[20], after, atol=1e-12)
-    assert t.ds.observed_source.values[20, c, m] == Source.USER
+    t.rewind(CORRECTED - 4)
+    assert t.ds.correction_frame.values.tolist() == [CORRECTED, CORRECTED]
+    t.run(stop=CORRECTED + 1, progress=False)
+    np.testing.assert_allclose(t.ds.q.values[CORRECTED], after, atol=1e-12)
+    assert t.ds.observed_source.values[CORRECTED, c, m] == Source.USER
 
 
 def test_snap_without_a_feature_keeps_the_click(sequence):
