@@ -40,6 +40,19 @@ def equal_results(a_dir: Path, b_dir: Path, names) -> bool:
     return True
 
 
+def cpu_seconds(process=None) -> float:
+    """User + system CPU seconds of a process (all its threads; this one by default)."""
+    import psutil
+
+    t = (process or psutil.Process()).cpu_times()
+    return t.user + t.system
+
+
+def workers_cpu_seconds(client) -> dict:
+    """``{worker address: CPU seconds}`` of each worker process (its threads included)."""
+    return client.run(cpu_seconds)
+
+
 class MemorySampler(threading.Thread):
     """Peak RSS (bytes) of each worker process, sampled with ``client.run`` every 0.5 s."""
 
@@ -80,10 +93,12 @@ def main(argv=None):
     parser.add_argument("--flights", type=int, default=8)
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--size", type=int, default=512)
+    parser.add_argument("--no-kill", action="store_true",
+                        help="leave out the run with a worker killed")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    report = {"flights": args.flights, "frames": args.frames,
-              "load_before": os.getloadavg()}
+    report = {"flights": args.flights, "frames": args.frames, "load_before": os.getloadavg(),
+              "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS", "")}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         names = [f"f{k}" for k in range(args.flights)]
@@ -93,49 +108,72 @@ def main(argv=None):
                      progress=False)
         flights = [{"name": n, "sequence": str(tmp / "seq" / n)} for n in names]
         common = {"mode": "markers", "smooth": True}
-        t = time.perf_counter()
+        t, c = time.perf_counter(), cpu_seconds()
         serial = track_many(flights, tmp / "serial", workers=0, defaults=common,
                             progress=False)
         report["serial_s"] = time.perf_counter() - t
+        report["serial_cpu_s"] = cpu_seconds() - c
         assert not serial.failed, serial.table()
+        t = time.perf_counter()
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                           dashboard_address=None) as cluster, Client(cluster) as client:
             client.run(lambda: __import__("batbench.batch") and None)   # warm the imports
+            report["cluster_start_s"] = time.perf_counter() - t
             sampler = MemorySampler(client)
             sampler.start()
-            t = time.perf_counter()
+            t, c = time.perf_counter(), workers_cpu_seconds(client)
             par = track_many(flights, tmp / "parallel", client=client, defaults=common,
                              progress=False)
             report["parallel_s"] = time.perf_counter() - t
-            killed: dict = {}
-            killer = threading.Thread(target=kill_one_mid_flight, args=(client, killed),
-                                      daemon=True)
-            killer.start()
-            t = time.perf_counter()
-            kil = track_many(flights, tmp / "killed", client=client, defaults=common,
-                             progress=False)
-            report["killed_s"] = time.perf_counter() - t
-            killer.join(5)
+            after = workers_cpu_seconds(client)
+            report["parallel_cpu_s_per_worker"] = sorted(after[w] - c[w] for w in after)
+            if not args.no_kill:
+                killed: dict = {}
+                killer = threading.Thread(target=kill_one_mid_flight, args=(client, killed),
+                                          daemon=True)
+                killer.start()
+                t = time.perf_counter()
+                kil = track_many(flights, tmp / "killed", client=client, defaults=common,
+                                 progress=False)
+                report["killed_s"] = time.perf_counter() - t
+                killer.join(5)
             sampler.stop.set()
             sampler.join(5)
+        parallel_cpu = sum(report["parallel_cpu_s_per_worker"])
         report.update(
             ratio=report["serial_s"] / report["parallel_s"],
-            ratio_with_a_worker_killed=report["serial_s"] / report["killed_s"],
-            worker_killed=bool(killed),
+            parallel_efficiency=report["serial_s"] / report["parallel_s"] / 2,
+            serial_cores_used=report["serial_cpu_s"] / report["serial_s"],
+            cpu_s_per_flight_serial=report["serial_cpu_s"] / args.flights,
+            cpu_s_per_flight_parallel=parallel_cpu / args.flights,
+            parallel_cores_used=parallel_cpu / report["parallel_s"],
             peak_rss_mb_per_worker=sorted(v / 1e6 for v in sampler.peak.values()),
             parallel_equal_to_serial=not par.failed and equal_results(tmp / "serial",
                                                                        tmp / "parallel", names),
-            killed_equal_to_serial=not kil.failed and equal_results(tmp / "serial",
-                                                                     tmp / "killed", names),
             seconds_per_flight_serial=[r.seconds for r in serial.flights],
+            seconds_per_flight_parallel=[r.seconds for r in par.flights],
             load_after=os.getloadavg())
+        if not args.no_kill:
+            report.update(
+                ratio_with_a_worker_killed=report["serial_s"] / report["killed_s"],
+                worker_killed=bool(killed),
+                killed_equal_to_serial=not kil.failed and equal_results(tmp / "serial",
+                                                                         tmp / "killed", names))
+    killed_text = ("" if args.no_kill else
+                   f", with a worker killed {report['killed_s']:.1f} s (ratio "
+                   f"{report['ratio_with_a_worker_killed']:.2f}, results equal serial: "
+                   f"{report['killed_equal_to_serial']})")
     print(f"{args.flights} flights x {args.frames} frames: serial {report['serial_s']:.1f} s, "
-          f"2 workers {report['parallel_s']:.1f} s (ratio {report['ratio']:.2f}), with a worker "
-          f"killed {report['killed_s']:.1f} s (ratio {report['ratio_with_a_worker_killed']:.2f}"
-          f"); results equal serial: {report['parallel_equal_to_serial']}, "
-          f"{report['killed_equal_to_serial']}; peak worker RSS "
+          f"2 workers {report['parallel_s']:.1f} s (ratio {report['ratio']:.2f}, efficiency "
+          f"{report['parallel_efficiency']:.0%}; results equal serial: "
+          f"{report['parallel_equal_to_serial']}){killed_text}\n"
+          f"CPU s per flight: serial {report['cpu_s_per_flight_serial']:.1f}, 2 workers "
+          f"{report['cpu_s_per_flight_parallel']:.1f}; cores used: serial "
+          f"{report['serial_cores_used']:.2f}, 2 workers {report['parallel_cores_used']:.2f}; "
+          f"cluster start {report['cluster_start_s']:.1f} s; peak worker RSS "
           f"{', '.join(f'{m:.0f}' for m in report['peak_rss_mb_per_worker'])} MB; load "
-          f"{report['load_before'][0]:.1f} -> {report['load_after'][0]:.1f}")
+          f"{report['load_before'][0]:.1f} -> {report['load_after'][0]:.1f} (OPENBLAS_NUM_THREADS"
+          f"={report['openblas_num_threads'] or 'unset'})")
     if args.json:
         print(json.dumps(report))
     return report
