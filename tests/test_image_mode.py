@@ -311,3 +311,30 @@ def test_pipeline_speed_benchmark_runs(benchmarks, capsys):
     stages = report["breakdown_ms_per_frame"]
     for stage in ("read frames", "optical flow", "corners", "visibility", "update"):
         assert stages[stage] > 0
+
+
+def test_a_correction_reuses_its_frames_flow_and_corners_exactly(sequence):
+    def corrected(reuse):
+        t = Tracker(sequence, mode="images")
+        ev, measured = t.evidence, []
+        compute = ev._measure
+        ev._measure = lambda tracker, i: (measured.append(i), compute(tracker, i))[1]
+        if not reuse:                        # inputs that never equal: always measured
+            ev._inputs = lambda tracker, i, n=iter(range(10**6)): next(n)
+        t.initialize()
+        t.run(stop=11, progress=False)
+        measured.clear()
+        for name in ("left_d3_tip", "left_wrist"):
+            uv = sequence.truth.uv.sel(frame=10, camera="cam1", marker=name).values
+            t.correct("cam1", name, uv + [0.7, -0.4])
+        t.run(stop=14, progress=False)
+        return t.ds, measured
+
+    ds, measured = corrected(True)
+    # the corrections re-ran frame 10 from its prediction without measuring it again; the
+    # next frames were measured, once each
+    assert measured == [11, 12, 13]
+    plain, measured_plain = corrected(False)
+    assert measured_plain == [10, 10, 11, 12, 13]
+    for name, var in plain.data_vars.items():
+        np.testing.assert_array_equal(ds[name].values, var.values, err_msg=name)

@@ -208,6 +208,7 @@ class ImageEvidence:
         self._frames: OrderedDict = OrderedDict()     # (camera, frame) -> image or Future
         self._reader: ThreadPoolExecutor | None = None
         self.last: dict = {}
+        self._memo: tuple | None = None     # (inputs, results) of the last measure()
 
     def close(self) -> None:
         """Stop the reading thread and forget cached frames (both come back on demand)."""
@@ -356,6 +357,28 @@ class ImageEvidence:
         source : (C, M) int8 ndarray
             ``Source.CORNER`` / ``Source.FLOW`` / ``Source.NONE``.
         """
+        # A correction re-runs its frame's update from the same prediction: the flow and
+        # corners then come out the same, so the last frame's are reused when everything
+        # measuring reads is equal (half of a correction's time in the workbench)
+        inputs = self._inputs(tracker, index)
+        if self._memo is not None and self._memo[0] == inputs:
+            self._prefetch(tracker, index + 1)
+            return tuple(x.copy() for x in self._memo[1])
+        out = self._measure(tracker, index)
+        self._memo = (inputs, tuple(x.copy() for x in out))
+        return out
+
+    def _inputs(self, tracker, index: int) -> tuple:
+        """Everything :meth:`_measure` reads of the tracker for frame position ``index``."""
+        a, prev = tracker._arrays, index - 1
+        arrays = [a[name][i] for name, i in (
+            ("visible", index), ("visible", prev), ("predicted_uv", index),
+            ("predicted_uv_cov", index), ("observed_uv", prev), ("observed_sigma", prev),
+            ("observed_source", prev), ("state_mean", prev), ("chol_cov", prev))]
+        return (int(tracker._obs[0][prev]), int(tracker._obs[0][index]), tracker.config,
+                self.config, *(np.ascontiguousarray(x).tobytes() for x in arrays))
+
+    def _measure(self, tracker, index: int):
         cfg = self.config
         a = tracker._arrays
         prev = index - 1
