@@ -318,9 +318,10 @@ def test_a_correction_reuses_its_frames_flow_and_corners_exactly(sequence):
         t = Tracker(sequence, mode="images")
         ev, measured = t.evidence, []
         compute = ev._measure
-        ev._measure = lambda tracker, i: (measured.append(i), compute(tracker, i))[1]
-        if not reuse:                        # inputs that never equal: always measured
-            ev._inputs = lambda tracker, i, n=iter(range(10**6)): next(n)
+        ev._measure = lambda context: (measured.append(context.index), compute(context))[1]
+        if not reuse:                        # nothing kept: every call measures
+            measure = ev.measure
+            ev.measure = lambda context: (setattr(ev, "_memo", None), measure(context))[1]
         t.initialize()
         t.run(stop=11, progress=False)
         measured.clear()

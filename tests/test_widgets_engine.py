@@ -149,7 +149,7 @@ def test_clicks_recorded_in_the_dataset_and_close(sequence):
         assert ds.click_sigma.values[0, 0] == 1.5 and np.isnan(ds.click_sigma.values[1, 0])
         assert ds.click_uv.attrs["units"] == "1" and "pixels" in ds.click_uv.attrs["comment"]
         others = set(reader_threads())          # other tests' trackers may have their own
-        tracker.evidence.frame_image(tracker, 0, 0)          # starts the reader thread
+        tracker.evidence.frame_image(tracker.sequence, 0, 0)  # starts the reader thread
         mine = set(reader_threads()) - others
         assert mine
     assert not any(t.is_alive() for t in mine)                  # close() stopped it

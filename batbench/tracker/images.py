@@ -228,28 +228,29 @@ class ImageEvidence:
         return tomli_w.dumps(data)
 
     # ------------------------------------------------------------------ frames
-    def _sequence(self, tracker):
-        seq = tracker.sequence
+    @staticmethod
+    def _sequence(seq):
         if seq is None or not hasattr(seq, "frames"):
             raise InputError("image mode needs a sequence with frames: Tracker(open_sequence("
                              "path), evidence=ImageEvidence()); use marker mode for "
                              "observations without images")
         return seq
 
-    def frame_image(self, tracker, camera: int, index: int) -> np.ndarray:
-        """The ``(H, W)`` uint8 image of camera ``camera`` at frame position ``index`` (cached)."""
-        key = (int(camera), int(tracker._obs[0][index]))
+    def frame_image(self, sequence, camera: int, frame: int) -> np.ndarray:
+        """The ``(H, W)`` uint8 image of camera ``camera`` (index) at frame number ``frame``
+        of ``sequence`` (cached, read ahead in a thread)."""
+        key = (int(camera), int(frame))
         entry = self._frames.get(key)
         if entry is None:
-            entry = self._request(tracker, key)
+            entry = self._request(sequence, key)
         self._frames.move_to_end(key)
         if not isinstance(entry, np.ndarray):
             entry = entry.result()
             self._frames[key] = entry
         return entry
 
-    def _request(self, tracker, key):
-        seq = self._sequence(tracker)
+    def _request(self, sequence, key):
+        seq = self._sequence(sequence)
         if self.config.prefetch:
             if self._reader is None:
                 self._reader = ThreadPoolExecutor(1, thread_name_prefix="batbench-frames")
@@ -257,17 +258,18 @@ class ImageEvidence:
         else:
             entry = seq.frames(*key)
         self._frames[key] = entry
-        while len(self._frames) > self.config.cached_frames * len(tracker.rig):
+        while len(self._frames) > self.config.cached_frames * len(seq.rig):
             self._frames.popitem(last=False)
         return entry
 
-    def _prefetch(self, tracker, index: int) -> None:
-        if not self.config.prefetch or index >= tracker.n_frames:
+    def _prefetch(self, context) -> None:
+        """Start reading the frames after ``context``'s."""
+        if not self.config.prefetch or context.next_frame is None:
             return
-        for c in range(len(tracker.rig)):
-            key = (c, int(tracker._obs[0][index]))
+        for c in range(context.n_cameras):
+            key = (c, context.next_frame)
             if key not in self._frames:
-                self._request(tracker, key)
+                self._request(context.sequence, key)
 
     @property
     def pyramid_counts(self) -> tuple[int, int]:
@@ -284,23 +286,23 @@ class ImageEvidence:
         return lk
 
     # ------------------------------------------------------------------ the evidence protocol
-    def start_points(self, tracker, index: int, wanted=None) -> np.ndarray:
-        """Flow start points ``(C, M, 2)`` px at frame position ``index`` (see the module doc).
+    def start_points(self, previous, context, wanted=None) -> np.ndarray:
+        """Flow start points ``(C, M, 2)`` px in the frame ``previous`` (a
+        :class:`~batbench.tracker.context.PreviousFrame` of ``context``; see the module doc).
 
         ``wanted (C, M)`` bool limits them to those markers (the others are NaN); the
         posterior's projection is computed only when a wanted marker needs it.
         """
-        a = tracker._arrays
-        obs = a["observed_uv"][index]
+        obs = previous.observed_uv
         precise = (np.isfinite(obs).all(-1)
-                   & (a["observed_sigma"][index] <= self.config.start_sigma_max)
-                   & (a["observed_source"][index] != Source.FLOW))
+                   & (previous.observed_sigma <= self.config.start_sigma_max)
+                   & (previous.observed_source != Source.FLOW))
         wanted = np.ones(precise.shape, bool) if wanted is None else wanted
         start = np.where((precise & wanted)[..., None], obs, np.nan)
         if (wanted & ~precise).any():
-            mean = tracker._posterior(index).mean
-            proj = tracker.rig.project(tracker.model.marker_positions(
-                mean[:tracker.model.n_q], scale=tracker.layout.scale_of(mean)))
+            mean = previous.mean
+            proj = context.rig.project(context.model.marker_positions(
+                mean[:context.model.n_q], scale=context.layout.scale_of(mean)))
             start = np.where((wanted & ~precise)[..., None], proj, start)
         return start
 
@@ -328,7 +330,7 @@ class ImageEvidence:
         u1, v1 = int(min(shape[1], hi[0])), int(min(shape[0], hi[1]))
         return u0, v0, u1, v1
 
-    def _flow(self, tracker, c, image0, image1, start, f0, f1):
+    def _flow(self, c, image0, image1, start, f0, f1):
         lk = self._flow_tracker(c)
         if not self.config.crop_flow:
             return lk.predict(image0, image1, start, camera=c, frame=f0, next_frame=f1)
@@ -338,15 +340,15 @@ class ImageEvidence:
                           camera=(c, box), frame=f0, next_frame=f1)
         return pred._replace(uv=pred.uv + off)
 
-    def measure(self, tracker, index: int):
-        """Measurements of frame position ``index`` (the tracker's next frame).
+    def measure(self, context):
+        """Measurements of the frame of ``context`` (a
+        :class:`~batbench.tracker.context.FrameContext` with a ``previous`` frame).
 
         Parameters
         ----------
-        tracker : Tracker
-            Predicted to ``index``: ``predicted_uv``, ``predicted_uv_cov`` and ``visible`` of
-            ``index`` are filled, and ``index - 1`` has a posterior.
-        index : int
+        context : FrameContext
+            The predicted frame: ``predicted_uv``, ``predicted_uv_cov``, ``visible``, and the
+            tracked frame before it.
 
         Returns
         -------
@@ -358,50 +360,40 @@ class ImageEvidence:
             ``Source.CORNER`` / ``Source.FLOW`` / ``Source.NONE``.
         """
         # A correction re-runs its frame's update from the same prediction: the flow and
-        # corners then come out the same, so the last frame's are reused when everything
-        # measuring reads is equal (half of a correction's time in the workbench)
-        inputs = self._inputs(tracker, index)
+        # corners then come out the same, so the last frame's are reused when its context is
+        # equal (half of a correction's time in the workbench)
+        inputs = (context.fingerprint(), self.config)
         if self._memo is not None and self._memo[0] == inputs:
-            self._prefetch(tracker, index + 1)
+            self._prefetch(context)
             return tuple(x.copy() for x in self._memo[1])
-        out = self._measure(tracker, index)
+        out = self._measure(context)
         self._memo = (inputs, tuple(x.copy() for x in out))
         return out
 
-    def _inputs(self, tracker, index: int) -> tuple:
-        """Everything :meth:`_measure` reads of the tracker for frame position ``index``."""
-        a, prev = tracker._arrays, index - 1
-        arrays = [a[name][i] for name, i in (
-            ("visible", index), ("visible", prev), ("predicted_uv", index),
-            ("predicted_uv_cov", index), ("observed_uv", prev), ("observed_sigma", prev),
-            ("observed_source", prev), ("state_mean", prev), ("chol_cov", prev))]
-        return (int(tracker._obs[0][prev]), int(tracker._obs[0][index]), tracker.config,
-                self.config, *(np.ascontiguousarray(x).tobytes() for x in arrays))
-
-    def _measure(self, tracker, index: int):
+    def _measure(self, context):
         cfg = self.config
-        a = tracker._arrays
-        prev = index - 1
-        C, M = len(tracker.rig), tracker.model.n_marker
-        visible = a["visible"][index].astype(bool)
-        kal_uv = a["predicted_uv"][index]
-        r = tracker.config.marker_sigma_px if cfg.kalman_sigma_px is None else cfg.kalman_sigma_px
-        kal_cov = a["predicted_uv_cov"][index] + r**2 * np.eye(2)
-        images = [self.frame_image(tracker, c, index) for c in range(C)]
+        prev = context.previous
+        seq = context.sequence
+        C, M = context.n_cameras, context.model.n_marker
+        visible = context.visible
+        kal_uv = context.predicted_uv
+        r = context.config.marker_sigma_px if cfg.kalman_sigma_px is None else \
+            cfg.kalman_sigma_px
+        kal_cov = context.predicted_uv_cov + r**2 * np.eye(2)
+        images = [self.frame_image(seq, c, context.frame) for c in range(C)]
 
         flow_uv = np.full((C, M, 2), np.nan)
         flow_cov = np.full((C, M, 2, 2), np.nan)
         flows = [None] * C
-        self._prefetch(tracker, index + 1)
+        self._prefetch(context)
         if cfg.prediction != "kalman":
-            both = visible & a["visible"][prev].astype(bool)
-            start = self.start_points(tracker, prev, both)
-            f0, f1 = int(tracker._obs[0][prev]), int(tracker._obs[0][index])
+            both = visible & prev.visible
+            start = self.start_points(prev, context, both)
+            f0, f1 = prev.frame, context.frame
             for c in range(C):
                 if not both[c].any():
                     continue
-                pred = self._flow(tracker, c, self.frame_image(tracker, c, prev), images[c],
-                                  start[c], f0, f1)
+                pred = self._flow(c, self.frame_image(seq, c, f0), images[c], start[c], f0, f1)
                 flow_uv[c], flow_cov[c] = pred.uv, pred.cov
                 flows[c] = pred
         if cfg.prediction == "flow":
@@ -481,8 +473,9 @@ class ImageEvidence:
             found=first.found | found, reason=np.where(wide, reason, first.reason),
             distance=np.where(use[:, 0] & found, second.distance, first.distance))
 
-    def snap(self, tracker, camera: int, uv, index: int):
-        """Move a click onto the nearest Harris feature within ``snap_radius`` px.
+    def snap(self, context, camera: int, uv):
+        """Move a click in camera ``camera`` (index) of ``context``'s frame onto the nearest
+        Harris feature within ``snap_radius`` px.
 
         Returns
         -------
@@ -490,7 +483,7 @@ class ImageEvidence:
             The feature, or the click itself when none is near.
         snapped : bool
         """
-        image = self.frame_image(tracker, camera, index)
+        image = self.frame_image(context.sequence, camera, context.frame)
         m = refine_click(image, np.asarray(uv, float), self.config.snap_radius,
                          config=self.config.corners)
         if bool(m.found):

@@ -39,6 +39,7 @@ from batbench.model.rotations import quat_to_euler
 from batbench.schema import Source
 from batbench.tracker import validate
 from batbench.tracker.config import PosePrior, ProcessNoise, TrackerConfig
+from batbench.tracker.context import frame_context
 from batbench.tracker.dynamics import (
     PoseConstraint,
     StateLayout,
@@ -116,17 +117,17 @@ class MarkerEvidence:
     """Marker mode: the measurements of a frame are its 2D observations (no images).
 
     The image mode provides the same two methods from optical flow and corners
-    (:class:`batbench.tracker.images.ImageEvidence`).
+    (:class:`batbench.tracker.images.ImageEvidence`); both are given a frozen
+    :class:`~batbench.tracker.context.FrameContext` (the protocol: ``batbench.tracker.context``).
     """
 
     name = "markers"
 
-    def measure(self, tracker, index):
-        """``uv (C, M, 2)``, ``sigma (C, M)`` px and ``source (C, M)`` of frame ``index``."""
-        _, uv, sigma, source = tracker._obs
-        return uv[index], sigma[index], source[index]
+    def measure(self, context):
+        """``uv (C, M, 2)``, ``sigma (C, M)`` px and ``source (C, M)`` of ``context``'s frame."""
+        return context.observed
 
-    def snap(self, tracker, camera, uv, index):
+    def snap(self, context, camera, uv):
         """Without images there is nothing to snap to: the click is used as given."""
         return uv, False
 
@@ -770,7 +771,7 @@ class Tracker:
         """
         self._require("predicted", "measured")
         i = self._index + 1
-        uv, sigma, source = self.evidence.measure(self, i)
+        uv, sigma, source = self.evidence.measure(frame_context(self, i))
         uv, sigma, source = uv.copy(), np.fmax(sigma, self.config.marker_sigma_px), source.copy()
         visible = self._arrays["visible"][i].astype(bool)
         if self.config.occlusion == "drop":
@@ -1067,7 +1068,7 @@ class Tracker:
         if not snap:
             return uv, False
         target = self._index + 1 if self._stage in ("predicted", "measured") else self._index
-        return self.evidence.snap(self, camera, uv, target)
+        return self.evidence.snap(frame_context(self, target), camera, uv)
 
     def _marker_index(self, name):
         try:
@@ -1339,7 +1340,8 @@ class Tracker:
             return self.correct(camera, marker, uv, sigma, snap=snap)
         if i > current:
             c, m, uv, sigma = self._checked_correction(camera, marker, uv, sigma)
-            uv, snapped = self.evidence.snap(self, int(c), uv, i) if snap else (uv, False)
+            uv, snapped = (self.evidence.snap(frame_context(self, i), int(c), uv) if snap
+                           else (uv, False))
             self._corrections.append(_Correction(i, int(c), int(m), tuple(uv), sigma, snapped))
             return None
         if i == self._init_index:

@@ -846,7 +846,7 @@ class Workbench:
         if entry is None:
             ev = self.tracker.evidence
             if hasattr(ev, "frame_image") and getattr(ev, "name", "") == "images":
-                return ev.frame_image(self.tracker, c, self._index(frame))   # tracker's cache
+                return ev.frame_image(self.tracker.sequence, c, int(frame))  # its cache
             entry = self._image_cache[key] = self.sequence.frames(c, int(frame))
         if not isinstance(entry, np.ndarray):
             entry = self._image_cache[key] = entry.result()
