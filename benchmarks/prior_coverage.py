@@ -11,7 +11,10 @@ odd ones manoeuvre. Flights are tracked with ``batbench.batch.track_many``.
 Done criterion of issue 14: the prior estimated from 10 simulated tracked flights gives a
 coverage of 88-98% on held-out flights.
 
-Usage: ``python benchmarks/prior_coverage.py [--flights 10] [--frames 150] [--workers 2] [--json]``
+Usage: ``python benchmarks/prior_coverage.py [--flights 10] [--frames 150] [--size 1024]
+[--workers 2] [--json]`` (``--size``: the rendered frames' width and height, px; the flights
+are tracked in marker mode, so it changes only the rig's focal lengths and the time spent
+rendering).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ def main(argv=None):
     parser.add_argument("--flights", type=int, default=10)
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--first-seed", type=int, default=300)
+    parser.add_argument("--size", type=int, default=1024, help="image size, px")
     parser.add_argument("--workers", type=int, default=2, help="0: serially, no Dask")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
@@ -52,7 +56,7 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         seeds = list(range(args.first_seed, args.first_seed + args.flights))
-        simulate_flights(tmp / "seq", seeds, frames=args.frames)
+        simulate_flights(tmp / "seq", seeds, frames=args.frames, size=(args.size, args.size))
         common = {"mode": "markers", "no_personalise": True, "allow_unobserved": True}
         shipped = track_many([{"name": f"s{s}", "sequence": str(tmp / "seq" / f"s{s}"),
                                "smooth": True} for s in seeds], tmp / "shipped",

@@ -90,9 +90,9 @@ def test_prior_errors_are_named(tmp_path):
 def test_leave_one_flight_out_fast_version(benchmarks, capsys):
     """The benchmark's mechanics on 3 short flights. Two 30-frame flights are too little to
     learn a prior from (the held-out RMS reached 5 degrees); the 10-flight criterion is
-    measured by the benchmark itself (README)."""
+    measured by the benchmark itself (README). Small frames: marker mode never reads them."""
     report = benchmarks("prior_coverage").main(["--flights", "3", "--frames", "30",
-                                                "--workers", "0", "--json"])
+                                                "--size", "384", "--workers", "0", "--json"])
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert printed["flights"] == 3 and len(printed["results"]) == 3
     assert printed == json.loads(json.dumps(report))
