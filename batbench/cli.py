@@ -300,11 +300,15 @@ def _track(args: argparse.Namespace) -> int:
     fit_warnings = validate.initial_fit_warnings(fit)
     if fit_warnings and not args.force:      # fail before the tracking, not after
         validate.raise_or_record(tracker.ds, fit_warnings, force=False)
+    n_before = len(tracker.messages)
     tracker.run(stop=args.stop, progress=not args.quiet)
+    for message in tracker.messages[n_before:]:
+        if "before the start" in message:
+            print(message)
     ds = tracker.ds
     if args.smooth:
         ds = tracker.smooth(cross_cov=args.cross_cov)
-    quality = fit_warnings + validate.track_warnings(ds)
+    quality = fit_warnings + validate.track_warnings(ds, tracker.data_points)
     validate.raise_or_record(ds, quality, force=args.force)
     gaps = validate.record_gaps(ds)
     for warning in quality:

@@ -182,16 +182,23 @@ def initial_fit_warnings(fit) -> list[str]:
     return out
 
 
-def track_warnings(ds) -> list[str]:
+def track_warnings(ds, data_points=None) -> list[str]:
     """What a track's own diagnostics say is wrong (empty when nothing).
 
     Parameters
     ----------
     ds : xarray.Dataset
         A track (``q``, ``n_measurements``, ``attrs["initial_frame"]`` optional).
+    data_points : (n_frame,) array_like of int, optional
+        The 2D points the data had in each frame (``Tracker.data_points``). Frames without
+        any (the animal out of view) are predicted by the motion model and say nothing about
+        a disagreement of points and calibration, so they are not counted; without it every
+        tracked frame is.
     """
     out = []
     tracked = np.asarray(ds["q"].notnull().all("dof").values)
+    if data_points is not None:
+        tracked = tracked & (np.asarray(data_points) > 0)
     n_meas = np.asarray(ds["n_measurements"].values)
     first = np.flatnonzero(tracked)
     if first.size > 1:
@@ -200,7 +207,8 @@ def track_warnings(ds) -> list[str]:
         n = int(after.sum())
         none = int((after & (n_meas == 0)).sum())
         if none > MAX_UNMEASURED_FRACTION * n:
-            out.append(f"{none} of {n} tracked frames used no measurement at all (every point "
+            what = "tracked frames with points" if data_points is not None else "tracked frames"
+            out.append(f"{none} of {n} {what} used no measurement at all (every point "
                        "was far from the prediction or outside the image): the points and the "
                        "calibration disagree; check the pixel origin (--origin) and the "
                        "calibration")
