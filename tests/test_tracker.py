@@ -374,3 +374,49 @@ def test_smoother_cross_covariance_is_the_joint_posteriors(sequence):
         assert np.linalg.eigvalsh(0.5 * (pair + pair.T)).min() > -1e-9 * np.trace(pair)
         i = states.index("body_x")
         assert C[k][i, i] / np.sqrt(P0[i, i] * P1[i, i]) > 0.9
+
+
+def test_frames_before_the_start_are_tracked_backward_then_forward(sequence, tracked):
+    """A start at frame 30: the frames before it come back (a time-reversed pass finds the
+    first frame's state, then one forward track), nearly as accurate as a track started at
+    frame 0; switched off, they stay NaN."""
+    truth = sequence.truth
+    tracker = Tracker(sequence)
+    tracker.initialize(frame=30)
+    ds = tracker.run(progress=False)
+    assert tracker.initial_frame == 0
+    assert ds.q.notnull().all().item()
+    assert any("before the start tracked backward from frame 30" in m for m in tracker.messages)
+    early = slice(0, 30)
+
+    def rms(track):
+        err = track.joint_angle.values[early, WING_AND_LEG] - \
+            truth.joint_angle.values[early, WING_AND_LEG]
+        return float(np.sqrt(np.mean(err**2)))
+
+    reference = rms(tracked[0].ds)                       # the same frames, started at frame 0
+    assert rms(ds) < 1.5 * reference + 0.5, (rms(ds), reference)
+    smoothed = tracker.smooth()
+    assert rms(smoothed) < rms(ds)
+    # coverage of the truth by the filtered +-2 sigma on those frames: not overconfident
+    z = (ds.joint_angle - truth.joint_angle.sel(frame=ds.frame)) / ds.joint_angle_std
+    assert float((abs(z.values[early, WING_AND_LEG]) < 2).mean()) > 0.85
+
+    forward_only = Tracker(sequence, config=TrackerConfig(track_before_start=False))
+    forward_only.initialize(frame=30)
+    ds = forward_only.run(progress=False)
+    assert forward_only.initial_frame == 30
+    assert ds.q.isnull().all("dof").values[:30].all()
+    assert ds.q.notnull().all("dof").values[30:].all()
+
+
+def test_time_reversal_negates_rates_only(sequence):
+    tracker = Tracker(sequence)
+    tracker.initialize()
+    g = tracker._posterior(tracker._init_index)
+    back = tracker._time_reversed(g)
+    lay = tracker.layout
+    np.testing.assert_array_equal(back.mean[lay.velocity], -g.mean[lay.velocity])
+    np.testing.assert_array_equal(back.mean[lay.q], g.mean[lay.q])
+    assert (np.diag(back.chol_cov) >= 0).all()
+    np.testing.assert_allclose(tracker._time_reversed(back).covariance, g.covariance)

@@ -266,6 +266,11 @@ class TrackerConfig:
     min_markers_init : int
         ``initialize()`` without a frame takes the first frame with at least this many markers
         seen in two or more cameras, or 80% of the best frame's count where that is fewer.
+    track_before_start : bool
+        When the start frame is not the first frame with data, :meth:`Tracker.run` first
+        tracks backward from the start to that frame (a time-reversed pass) and then the whole
+        flight forward from it, so no frame with data is left out (marker mode, a start on the
+        data's own points; a start on clicks keeps its frame as the first).
     restart_after : int
         After this many consecutive diverged frames the filter re-initialises from the frame's
         own observations (recorded in ``restarted``); 0 never does.
@@ -305,6 +310,7 @@ class TrackerConfig:
     allow_unobserved: bool = False
     noise_from_data: bool = True
     restart_after: int = 3
+    track_before_start: bool = True
     prior: object = None
 
     def __post_init__(self):

@@ -10,6 +10,7 @@ and corner refinement on top of the same object.
 from __future__ import annotations
 
 import contextlib
+import copy
 import functools
 from dataclasses import dataclass, replace
 
@@ -477,6 +478,11 @@ class Tracker:
         return None if self._index is None else int(self._obs[0][self._index])
 
     @property
+    def data_points(self) -> np.ndarray:
+        """``(n_frame,)`` int: the 2D points the data has in each frame (all cameras)."""
+        return np.isfinite(self._obs[1]).all(-1).sum((1, 2))
+
+    @property
     def n_frames(self) -> int:
         return int(self._obs[0].size)
 
@@ -548,7 +554,8 @@ class Tracker:
             self.messages.append(f"frame {int(self._obs[0][index])}: dropped the view of {d}")
         self._last_fit, self._init_clicks = fit, (index, uv, sig)
         posterior = self._state_from_fit(fit)
-        self._clear_after(index - 1)
+        # everything goes, frames before the start too (a track_before_start() filled them)
+        self._clear_after(-1)
         self._index = self._init_index = index
         self._restarts, self._restart_attempts = [], []
         a = self._arrays
@@ -891,12 +898,17 @@ class Tracker:
         self.update()
         return True
 
-    def run(self, stop=None, *, progress=True):
+    def run(self, stop=None, *, progress=True, before_start=None):
         """Track frame after frame until ``stop`` (a frame number, exclusive; default: the end).
 
+        From the initial frame, the frames before it are tracked first
+        (:meth:`track_before_start`; ``before_start``, default
+        ``config.track_before_start``), so the track begins at the first frame with data.
         Frames flagged as diverged are reported at the end (and in ``tracker.messages``).
         """
         self._finish_cycle()
+        if self.config.track_before_start if before_start is None else before_start:
+            self.track_before_start(progress=progress)
         last = self.n_frames if stop is None else self._frame_index(stop)
         n_before = len(self.messages)
         with self._blas_limits():
@@ -908,6 +920,76 @@ class Tracker:
             tqdm.write(f"{len(new)} frame(s) failed the innovation gate: "
                        + "; ".join(new[:5]) + (" ..." if len(new) > 5 else ""))
         return self.ds
+
+    def _first_data_frame(self) -> int:
+        """Position of the first frame with any 2D point (0 when there is none)."""
+        seen = np.isfinite(self._obs[1]).all(-1).any((1, 2))
+        return int(np.argmax(seen)) if seen.any() else 0
+
+    def _time_reversed(self, g: Gaussian) -> Gaussian:
+        """The same state with time running the other way: rates negated (a second
+        derivative keeps its sign)."""
+        flip = np.ones(self.layout.n_state)
+        flip[self.layout.velocity] = -1.0
+        return Gaussian(g.mean * flip, g.chol_cov * np.outer(flip, flip))   # D L D
+
+    def track_before_start(self, *, progress=True) -> bool:
+        """Track the frames before the initial frame: backward from it, then all forward.
+
+        The start is the earliest well-observed frame, not the first with data: the animal
+        may enter the view, or a lab's first frames be sparse. A time-reversed pass (the same
+        filter on the frames in reverse order, rates negated: the motion model is the same
+        either way in time) carries the start's posterior back to the first frame with data.
+        The tracker then starts there with that estimate and tracks the whole flight forward,
+        so the track is one forward filter, which :meth:`smooth` smooths as any other. The
+        estimate's covariance is widened by the start's own (one frame's fit), so that the
+        frames before the start, which the forward pass sees again, do not count twice at
+        full weight. Corrections of those frames are used by both passes.
+
+        Marker mode only, and only from a start on the data's own points, right after
+        :meth:`initialize` (a start on clicks keeps its frame as the first: the clicks are
+        that frame's data). A later :meth:`initialize` (a correction or undo at the first
+        frame re-fits the start) clears the frames before the start again; ``run()`` redoes
+        this pass.
+
+        Returns
+        -------
+        bool
+            True when frames before the start were tracked (the initial frame moved).
+        """
+        i0, first = self._init_index, self._first_data_frame()
+        if self._stage != "updated" or self._index != i0 or first >= i0 or \
+                self._init_clicked or not isinstance(self.evidence, MarkerEvidence):
+            return False
+        _, uv, sig, src = self._obs
+        back = slice(i0, first - 1 if first else None, -1)
+        rev = copy.copy(self)               # shares the model, dynamics and noise, not the store
+        rev._obs = (np.arange(i0 - first + 1), uv[back], sig[back], src[back])
+        rev.messages, rev._priors, rev._skin_cache, rev._click_obs = [], {}, None, None
+        rev._corrections = [replace(c, frame=i0 - c.frame) for c in self._corrections
+                            if first <= c.frame <= i0]
+        rev._allocate()
+        start = self._posterior(i0)
+        rev._index = rev._init_index = 0
+        rev._restarts, rev._restart_attempts = [], []
+        rev._write_posterior(0, self._time_reversed(start), self._arrays["observed_uv"][i0])
+        rev._stage = "updated"
+        rev.run(progress=False, before_start=False)
+        last = rev._index
+        end = self._time_reversed(rev._posterior(last))
+        widened = Gaussian.from_covariance(end.mean, end.covariance + start.covariance)
+        self._clear_after(-1)
+        for name in self._arrays:
+            self._arrays[name][first] = rev._arrays[name][last]
+        self._index = self._init_index = first
+        self._write_posterior(first, widened, self._arrays["observed_uv"][first])
+        n_bad = int(np.sum(rev._arrays["diverged"][1:last + 1]))
+        self.messages.append(
+            f"frames {int(self._obs[0][first])}..{int(self._obs[0][i0]) - 1} before the start "
+            f"tracked backward from frame {int(self._obs[0][i0])}"
+            + (f" ({n_bad} failed the innovation gate)" if n_bad else "")
+            + f"; the track starts at frame {int(self._obs[0][first])}")
+        return True
 
     def calibrate_noise(self, n_frames=80, *, iterations=3):
         """Scale the data's 2D noise until the filter's NIS per measurement is 1.
@@ -936,7 +1018,7 @@ class Tracker:
             self.initialize()
             end = min(self._init_index + n_frames, self.n_frames)
             self.run(stop=None if end == self.n_frames else int(self._obs[0][end]),
-                     progress=False)
+                     progress=False, before_start=False)
             a = self._arrays
             rows = slice(self._init_index + 1, end)
             per = a["nis"][rows] / a["n_measurements"][rows]
