@@ -41,6 +41,9 @@ Protocol (fixed; the seed is the only choice)
 * **Hidden points**: the (frame, marker) pairs with at least one hidden 2D observation and a
   finite reference 3D position. *Fully hidden* ones are those the hiding left with fewer than
   two views (no per-frame triangulation possible).
+* **Triangulated**: the hidden points per-frame triangulation recovers (two views or more
+  left); every method is scored on them too, so that batbench and triangulation are compared
+  on the same points.
 * **Recovered**: the method gives a finite 3D position at that frame and marker. Error is the
   Euclidean distance to the reference, in mm; medians and 95th percentiles are over the
   recovered hidden points. *Coverage* is the fraction of all reference points (hidden or not)
@@ -333,6 +336,13 @@ def _model_name(value):
     return value if isinstance(value, str) else value["name"]
 
 
+def _masks(scored, views, tri):
+    """The hidden points scored: all, the fully hidden (< 2 views left), and those per-frame
+    triangulation recovers (the like-for-like comparison with it)."""
+    return {"hidden": scored, "fully_hidden": scored & (views < 2),
+            "triangulated": scored & np.all(np.isfinite(tri), axis=-1)}
+
+
 def _tracker_rows(run, markers, reference, masks, n_frame, names):
     """Score a track run on each mask; a failure row when the run failed."""
     row = {"status": run.status, "command": run.command, "seconds": round(run.seconds, 1),
@@ -435,7 +445,7 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
     tri = triangulate(rec.rig, obs)
     views = np.isfinite(obs).all(-1).sum(axis=1)
     scored = hidden_points(hidden, reference)
-    masks = {"hidden": scored, "fully_hidden": scored & (views < 2)}
+    masks = _masks(scored, views, tri)
     result = {
         "frames": n_frame, "markers": names,
         "observations_2d": int(available.sum()), "hidden_2d": int(hidden.sum()),
@@ -538,7 +548,7 @@ def starling(seed, *, realdata=REALDATA, smooth=True, track_args=(), workdir, ti
     tri = dlt_triangulate(coefs, kept.file_uv()).xyz
     views = np.isfinite(kept.uv).all(-1).sum(axis=1)
     scored = hidden_points(hidden, reference)
-    masks = {"hidden": scored, "fully_hidden": scored & (views < 2)}
+    masks = _masks(scored, views, tri)
     result = {
         "run": "r07", "seed": seed, "frames": n_frame, "markers": names,
         "reference_points": int(np.isfinite(reference).all(-1).sum()),
@@ -587,7 +597,8 @@ def _print(results):
                     continue
                 print(f"  {name:17s} coverage {m['coverage']:.1%} | hidden: "
                       f"{_fmt(m['hidden']['overall'])} | fully hidden: "
-                      f"{_fmt(m['fully_hidden']['overall'])}")
+                      f"{_fmt(m['fully_hidden']['overall'])} | hidden where triangulation "
+                      f"has them: {_fmt(m['triangulated']['overall'])}")
             for seg, b in r.get("bone_lengths_data", {}).items():
                 print(f"  data {seg:14s} {b['mean_m'] * 1000:5.1f} +- {b['sd_m'] * 1000:4.1f} mm "
                       f"(bat52 default {b['model_default_m'] * 1000:.1f} mm)")

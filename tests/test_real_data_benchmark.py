@@ -173,6 +173,9 @@ def test_short_end_to_end_run_gives_a_finite_table(real_data, realdata_dir, caps
         hidden = tri["hidden"]["overall"]
         assert np.isfinite([hidden["recovered"], hidden["median_mm"], hidden["p95_mm"]]).all()
         assert tri["fully_hidden"]["overall"]["recovered"] == 0.0   # < 2 views: none
+        # the like-for-like subset: the hidden points triangulation recovers, all of them
+        subset = tri["triangulated"]["overall"]
+        assert subset["recovered"] == 1.0 and subset["median_mm"] == hidden["median_mm"]
         track = part["tracker_filtered"]
         assert track["status"] in ("ok", "failed")
         if track["status"] == "failed":
