@@ -12,10 +12,19 @@ between the triangulated marker (where two or more cameras see it) and the model
 
 ``q`` and ``s`` come from the residuals themselves (method of moments: the mean squared
 difference of residuals ``k`` frames apart is ``k q + 2 s``, fitted over lags 1-10), and a
-Rauch-Tung-Striebel smoother gives ``d_t`` with its variance at every frame: close to the
-triangulation where the marker is seen, carried by the model plus the drift's last estimate
-(with a variance growing as ``q`` per frame) where it is not. So the 3D follows each marker where
-it is seen and the model carries it where it is not.
+Rauch-Tung-Striebel smoother gives the slow drift ``d_t`` with its variance at every frame,
+interpolated through a gap between the frames where the marker is seen.
+
+``s`` holds the triangulation's noise and the model's *fast* error (a lag of the motion model,
+a rigid bone whose digitised ends vary in distance): white in this model, unpredictable in a
+gap, but there to be followed where the marker is seen. So at a frame where two or more cameras
+see it, the residual is weighed against the drift by variances: the drift's plus the fast
+error's (``s`` minus the triangulation's mean noise) against the triangulation's own at that
+frame (each camera's 2D noise, :func:`camera_noise`, through the views that see the marker:
+``(sum_c J_c^T J_c / sigma_c^2)^-1`` in the segment frame). The 3D then follows each marker as
+closely as its triangulation allows where two cameras see it, and the model plus the slow drift
+carries it (its variance including the fast error's) where they do not. A residual more than 5
+standard deviations from the drift (a mislabelled click) is not followed.
 
 This is a decoupled second stage (the drift does not feed back into the joint angles, which
 stay those of the filter or smoother): 3 x n_marker more states in the SR-UKF would triple its
@@ -28,9 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from batbench.cameras import triangulate
+from batbench.cameras import projection_jacobian, triangulate
 
-__all__ = ["SkinDrift", "estimate_skin_drift"]
+__all__ = ["SkinDrift", "camera_noise", "estimate_skin_drift"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +110,67 @@ def _smooth_random_walk(r, q, s):
     return m, P
 
 
+def _follow(r, noise, slow, slow_var, fast_var, gate=25.0):
+    """The drift plus the model's fast error at each frame ``(F,)``, and its variance: the
+    slow drift, and where the marker is triangulated (``r`` finite, variance ``noise``) that
+    frame's residual weighed against it; residuals beyond ``gate`` squared standard deviations
+    of the drift are not followed."""
+    prior_var = slow_var + fast_var
+    seen = np.isfinite(r) & np.isfinite(noise)
+    noise = np.where(seen, noise, 1.0)
+    resid = np.where(seen, r - slow, 0.0)
+    seen &= resid**2 <= gate * (prior_var + noise)
+    w = np.where(seen, prior_var / (prior_var + noise), 0.0)
+    return slow + w * resid, (1 - w) * prior_var
+
+
+def camera_noise(rig, uv, tri=None) -> np.ndarray:
+    """Each camera's 2D noise ``(C,)`` px from the points three or more cameras see.
+
+    The reprojection residuals of the triangulated points, per axis, each scaled by
+    ``sqrt(2V / (2V - 3))`` for the three coordinates a triangulation from ``V`` views fits,
+    robustly (1.4826 x the median absolute value). No model enters, so this is the noise of
+    the clicks and the calibration, not the model's misfit. NaN for a camera with fewer than
+    10 such points.
+
+    Parameters
+    ----------
+    rig : CameraRig
+    uv : (n_frame, n_camera, n_marker, 2) array_like
+        OpenCV pixels, NaN = none.
+    tri : (n_frame, n_marker, 3) array_like, optional
+        Their triangulation (default: computed).
+    """
+    uv = np.asarray(uv, dtype=float)
+    tri = triangulate(rig, uv) if tri is None else tri
+    seen = np.isfinite(uv).all(-1)                                     # (F, C, M)
+    views = seen.sum(1)
+    resid = rig.project(np.nan_to_num(tri)) - uv
+    out = np.full(len(rig), np.nan)
+    for c in range(len(rig)):
+        use = seen[:, c] & (views >= 3) & np.isfinite(tri).all(-1)
+        if use.sum() < 10:
+            continue
+        v = views[use]
+        # a residual is smaller than the noise by the fraction the triangulation fitted
+        r = np.abs(resid[:, c][use]) * np.sqrt(2 * v / (2 * v - 3))[:, None]
+        out[c] = 1.4826 * float(np.median(r))
+    return out
+
+
+def _triangulation_variance(rig, uv, tri, sigma_c):
+    """World covariance ``(F, M, 3, 3)`` m² of each triangulated point (NaN where none)."""
+    seen = np.isfinite(uv).all(-1) & np.isfinite(sigma_c)[None, :, None]
+    J = projection_jacobian(rig, np.nan_to_num(tri))                  # (F, C, M, 2, 3)
+    w = np.where(seen, 1.0 / np.nan_to_num(sigma_c, nan=1.0)[None, :, None] ** 2, 0.0)
+    info = np.einsum("fcm,fcmai,fcmaj->fmij", w, J, J)
+    cov = np.full(info.shape, np.nan)
+    ok = (seen.sum(1) >= 2) & np.isfinite(tri).all(-1)
+    if ok.any():
+        cov[ok] = np.linalg.pinv(info[ok])
+    return cov
+
+
 def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDrift:
     """Each marker's slow drift about the model, from its triangulated 3D (see module doc).
 
@@ -130,9 +200,15 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
     if not ok.any():
         return SkinDrift(world, world_var, rate)
     tri = triangulate(rig, uv)                                          # (F, M, 3)
+    sigma_c = camera_noise(rig, uv, tri)
+    # a camera without three-view points: the largest noise of the others (conservative)
+    sigma_c = np.where(np.isfinite(sigma_c), sigma_c,
+                       np.nanmax(sigma_c) if np.isfinite(sigma_c).any() else np.nan)
     R = np.full((F, M, 3, 3), np.nan)
     R[ok] = _marker_rotations(model, q[ok], None if scale is None else scale[ok])
     resid = np.einsum("fmji,fmj->fmi", R, tri - marker_xyz)           # segment frame
+    noise = np.einsum("fmai,fmab,fmbi->fmi", R, _triangulation_variance(rig, uv, tri, sigma_c),
+                      R)                                              # its variance, per axis
     for j in range(M):
         seen = np.isfinite(resid[:, j]).all(-1) & ok
         if seen.sum() < 20:
@@ -145,7 +221,14 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
             qa, sa = _moments(series)
             if not np.isfinite(qa):
                 break
-            d[:, a], v[:, a] = _smooth_random_walk(series, qa, sa)
+            slow, slow_var = _smooth_random_walk(series, qa, sa)
+            tri_noise = np.where(seen, noise[:, j, a], np.nan)
+            if np.isfinite(tri_noise).any():
+                # the white part beyond the triangulation's noise: the model's fast error
+                fast = max(sa - float(np.nanmean(tri_noise)), 0.0)
+                d[:, a], v[:, a] = _follow(series, tri_noise, slow, slow_var, fast)
+            else:
+                d[:, a], v[:, a] = slow, slow_var
             qs.append(qa)
         else:
             Rj = np.where(ok[:, None, None], R[:, j], np.eye(3))
