@@ -30,7 +30,12 @@ and the markers' 3D error against the truth.
 
 Usage: ``python benchmarks/marker_accuracy.py [--seeds 11 12] [--frames 240]
 [--variants shipped paper pose-prior] [--kinds "as trained" "legs shifted"] [--mismatch]
-[--no-sample] [--json]``
+[--oracle] [--no-twelve] [--no-sample] [--json]``
+
+``--oracle`` adds each mismatched flight tracked with its true animal given (true bone lengths
+and marker offsets, ``--animal`` as a user gives a known animal): the floor that a perfect
+personalisation would reach, which tells the error of personalisation from the error of
+tracking.
 """
 
 from __future__ import annotations
@@ -79,7 +84,8 @@ def errors(ds, truth):
     z = np.abs(err / ds.joint_angle_std.values[:, JOINTS])
     return {"rms": float(np.sqrt(np.nanmean(err**2))), "worst": float(per_joint.max()),
             "worst_joint": str(names[np.argmax(per_joint)]),
-            "within_2sigma": float(np.nanmean(z < 2))}
+            "within_2sigma": float(np.nanmean(z < 2)),
+            "per_joint": {str(n): float(v) for n, v in zip(names, per_joint, strict=True)}}
 
 
 @functools.cache
@@ -102,15 +108,29 @@ TWELVE = tuple(f"{s}_{m}" for s in ("left", "right")
                for m in ("d3_tip", "wrist", "d5_tip", "elbow", "shoulder", "ankle"))
 
 
-def evaluate_mismatch(path, *, markers=None):
-    """A mismatched flight tracked with personalisation (all markers, or a subset, no clicks)."""
+def true_animal(truth, model_name="bat52"):
+    """The simulated animal itself as a model: its bone lengths and marker offsets (the
+    oracle of personalisation; the tracker still estimates the overall size)."""
+    model = load(model_name)
+    lengths = truth.segment_length.sel(segment=list(model.segment_names)).values
+    offsets = truth.marker_offset.sel(marker=list(model.marker_names)).values
+    return model.personalised(lengths=lengths, marker_offsets=offsets / model.scale)
+
+
+def evaluate_mismatch(path, *, markers=None, oracle=False):
+    """A mismatched flight tracked with personalisation (all markers, or a subset, no clicks);
+    ``oracle``: given the true animal instead (what personalisation could at best reach)."""
     seq = open_sequence(path)
     obs = seq.observations
     if markers is not None:
         obs = obs.sel(marker=list(markers)).drop_vars(
             [v for v in obs.data_vars if v.startswith("click")])
     start = time.perf_counter()
-    tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps, personalise=True)
+    if oracle:
+        tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps,
+                          animal=true_animal(seq.truth))
+    else:
+        tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps, personalise=True)
     tracker.initialize()
     tracker.run(progress=False)
     elapsed = time.perf_counter() - start
@@ -120,7 +140,8 @@ def evaluate_mismatch(path, *, markers=None):
     err3d = np.linalg.norm(ds.marker_xyz.sel(marker=names).values
                            - truth.marker_xyz.sel(marker=names).values, axis=-1)
     return {
-        "sequence": f"{Path(path).name}" + ("" if markers is None else f" ({len(names)} markers)"),
+        "sequence": f"{Path(path).name}" + ("" if markers is None else f" ({len(names)} markers)")
+        + (" oracle" if oracle else ""),
         "frames": tracker.n_frames,
         "filtered": errors(ds, truth),
         "smoothed": errors(smoothed, truth),
@@ -183,6 +204,10 @@ def main(argv=None):
                         help="kinds of flight simulated for the seeds (the sample is as trained)")
     parser.add_argument("--mismatch", action="store_true",
                         help="also flights of an animal that is not the model (see MISMATCH)")
+    parser.add_argument("--oracle", action="store_true",
+                        help="with --mismatch: also track each flight given its true animal")
+    parser.add_argument("--no-twelve", action="store_true",
+                        help="with --mismatch: skip the 12-marker runs")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     results, mismatched = [], []
@@ -213,8 +238,10 @@ def main(argv=None):
                 out = Path(tmp) / f"seed{seed}_mismatch"
                 simulate(out, SimulationConfig(seed=seed, n_frames=args.frames, **MISMATCH),
                          progress=False)
-                for markers in (None, TWELVE):
-                    r = evaluate_mismatch(out, markers=markers)
+                runs = [(None, False)] + ([(None, True)] if args.oracle else []) + (
+                    [] if args.no_twelve else [(TWELVE, False)])
+                for markers, oracle in runs:
+                    r = evaluate_mismatch(out, markers=markers, oracle=oracle)
                     mismatched.append(r)
                     f, s = r["filtered"], r["smoothed"]
                     print(f"mismatched {r['sequence']:>24}: filtered {f['rms']:.2f} deg (worst "
@@ -226,6 +253,8 @@ def main(argv=None):
                           f"{1e3 * r['marker_error_median_m']:.2f} mm median, "
                           f"{1e3 * r['marker_error_p95_m']:.2f} p95; diverged "
                           f"{r['diverged_frames']}, restarts {r['restarts']}")
+                    print("    per joint, filtered RMS > 3 deg: " + ", ".join(
+                        f"{k} {v:.1f}" for k, v in r["filtered"]["per_joint"].items() if v > 3))
     summary = {
         "mismatched": mismatched,
         "median_frames_per_second": float(np.median([r["frames_per_second"] for r in results]))
