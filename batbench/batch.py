@@ -45,7 +45,8 @@ Decisions (a biologist's batch run should survive a long night):
   Missing inputs are found before any work is submitted.
 * **The cluster.** By default a :class:`~dask.distributed.LocalCluster` of ``workers`` processes
   with one thread each (the tracker is single-threaded numpy; processes sidestep the GIL and
-  keep each flight's BLAS to one thread). ``scheduler="tcp://host:8786"`` uses a running
+  keep each flight's BLAS to one thread), without the ``MALLOC_TRIM_THRESHOLD_`` Dask sets in
+  its workers (:func:`local_cluster`). ``scheduler="tcp://host:8786"`` uses a running
   cluster; an address that does not answer within ``connect_timeout`` seconds raises
   :class:`~batbench.errors.SchedulerUnavailableError` before anything is submitted.
   ``workers=0`` tracks the flights one after another in this process (no Dask).
@@ -73,7 +74,7 @@ from pathlib import Path
 from batbench.errors import InputError, ManifestError, SchedulerUnavailableError
 
 __all__ = ["FlightSpec", "FlightResult", "BatchResult", "read_manifest", "flights_from_glob",
-           "track_many", "track_flight"]
+           "track_many", "track_flight", "local_cluster"]
 
 # keys whose values are paths, resolved against the manifest's folder
 PATH_KEYS = frozenset({"sequence", "points", "calibration", "profile", "marker_map", "animal",
@@ -426,7 +427,7 @@ def track_flight(spec: FlightSpec, out_dir) -> dict:
 
 # ------------------------------------------------------------------------------ many flights
 def _client(scheduler, workers, connect_timeout):
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler is not None:
         try:
@@ -436,9 +437,28 @@ def _client(scheduler, workers, connect_timeout):
                 f"no Dask scheduler answered at {scheduler} within {connect_timeout:g} s "
                 f"({type(exc).__name__}); start one (`dask scheduler`, then `dask worker "
                 f"{scheduler}`) or leave out --scheduler for a local cluster") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+    cluster = local_cluster(workers)
     return Client(cluster), cluster
+
+
+def local_cluster(workers: int):
+    """The :class:`~dask.distributed.LocalCluster` of :func:`track_many`.
+
+    ``workers`` processes of one thread each, with glibc's own memory allocation: Dask's
+    nanny sets ``MALLOC_TRIM_THRESHOLD_=65536`` in its workers (to hand freed memory back to
+    the system), and setting it at all switches off glibc's adaptive mmap threshold, so each of
+    the tracker's large temporary arrays is mapped and unmapped again: a 60-frame flight took
+    49.0 CPU-s (10.3 s of it in the kernel, 2.1 million page faults) with it against 40.9 CPU-s
+    (3.3 s, 0.47 million) without, at the same peak memory (384 and 386 MB). Without it a
+    worker computes like ``batbench track`` run by hand.
+    """
+    import dask
+    from distributed import LocalCluster
+
+    # None removes a variable from the nanny's environment (distributed.nanny docs)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=None)
 
 
 def _as_specs(flights, defaults) -> list[FlightSpec]:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import xarray as xr
 
-from batbench.batch import track_many
+from batbench.batch import local_cluster, track_many
 from batbench.sim import SimulationConfig, simulate
 
 
@@ -87,7 +87,7 @@ def kill_one_mid_flight(client, killed: dict, after: float = 2.0):
 
 
 def main(argv=None):
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", type=int, default=8)
@@ -115,8 +115,7 @@ def main(argv=None):
         report["serial_cpu_s"] = cpu_seconds() - c
         assert not serial.failed, serial.table()
         t = time.perf_counter()
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cluster, Client(cluster) as client:
+        with local_cluster(2) as cluster, Client(cluster) as client:
             client.run(lambda: __import__("batbench.batch") and None)   # warm the imports
             report["cluster_start_s"] = time.perf_counter() - t
             sampler = MemorySampler(client)

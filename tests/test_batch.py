@@ -189,3 +189,21 @@ def test_a_killed_worker_loses_and_duplicates_nothing(flights, serial, tmp_path)
         same_track(xr.open_dataset(out / f"{name}.nc"), xr.open_dataset(serial[0] / f"{name}.nc"))
     assert sorted(p.name for p in out.iterdir()) == [
         "a.done.json", "a.nc", "b.done.json", "b.nc", "c.done.json", "c.nc"]
+
+
+def test_local_cluster_workers_compute_like_a_process_run_by_hand(monkeypatch):
+    """One BLAS thread per worker, and glibc's own malloc (no MALLOC_TRIM_THRESHOLD_, which
+    Dask sets by default and which costs the tracker a fifth more CPU in page faults)."""
+    from distributed import Client
+
+    # a Dask nanny writes its variables into this process's environment for good, so another
+    # test's default cluster may have left it here (a user's own setting would be kept)
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+
+    from batbench.batch import local_cluster
+
+    def environment():
+        return (os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("OPENBLAS_NUM_THREADS"))
+
+    with local_cluster(1) as cluster, Client(cluster) as client:
+        assert list(client.run(environment).values()) == [(None, "1")]
