@@ -32,6 +32,9 @@ __all__ = ["Workbench", "display_to_image", "image_to_display", "marker_state"]
 #: frames tracked by stepping on between two redraws of the traces' panels
 TRACE_EVERY = 10
 
+#: px of room left of each canvas for ipympl's toolbar (its buttons are 34 px wide in JupyterLab)
+TOOLBAR_GUTTER_PX = 38
+
 #: angles shown by default in the traces (present in bat52; others fall back to the first three)
 DEFAULT_TRACES = ("left_elbow_flexion", "left_wrist_flexion", "left_knee_flexion")
 
@@ -1022,8 +1025,14 @@ class Workbench:
         lower = [self._traces_fig.canvas, self._fig3d.canvas]
         lower = [c if isinstance(c, w.DOMWidget) else w.HTML("") for c in lower]
         lower[1] = w.VBox([self._label3d, lower[1]])
+        # ipympl's toolbar is absolutely positioned over the canvas's left edge, where in
+        # fade-in-fade-out mode it appears as the pointer enters and swallows clicks on the
+        # image under it (measured: a marker 35 px from a view's left edge could not be
+        # clicked). The margin puts the toolbar beside each canvas instead.
+        style = w.HTML("<style>.batbench-workbench .jupyter-matplotlib-figure "
+                       f"{{margin-left: {TOOLBAR_GUTTER_PX}px;}}</style>")
         self.widget = w.VBox([
-            action_row, frame_row, self._status,
+            style, action_row, frame_row, self._status,
             w.HBox([w.VBox([w.HTML("<b>markers</b> (state in this frame)"), self._picker,
                             self._angle_box]), grid]),
             w.HBox(lower),

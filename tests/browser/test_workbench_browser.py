@@ -173,7 +173,13 @@ def click_image_pixel(page, kernel, camera, marker, uv):
     canvas = page.locator(".batbench-workbench .jupyter-matplotlib-figure").nth(camera) \
         .locator("canvas").last
     box = canvas.bounding_box()
-    page.mouse.click(box["x"] + css[0], box["y"] + css[1])
+    x, y = box["x"] + css[0], box["y"] + css[1]
+    # what the pointer is over there: the canvas, not the toolbar that fades in as the
+    # pointer enters the figure
+    page.mouse.move(x, y)
+    hit = page.evaluate(f"document.elementFromPoint({x}, {y}).tagName")
+    assert hit == "CANVAS", f"camera {camera}'s pixel {tuple(uv)} is under a {hit}, not the canvas"
+    page.mouse.click(x, y)
 
 
 def test_initialise_step_correct_save_in_jupyterlab(lab):
