@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from calibration_rigs import make_rig
 
-from batbench.cameras import Camera, CameraRig, triangulate
+from batbench.cameras import triangulate
 from batbench.io import read_calibration, write_calibration
 
 REPO = Path(__file__).resolve().parents[1]
-SIZE = (1280, 800)
 
 # Run inside the aniposelib venv: load a calibration, project points, triangulate pixels,
 # and dump the group again (aniposelib's own writer).
@@ -53,23 +53,9 @@ def aniposelib_python() -> Path:
     return exe
 
 
-def make_rig(n: int) -> CameraRig:
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / n
-        c = Camera.look_at(f"hs{i + 1}", SIZE, 1400.0 + 40 * i,
-                           (2.5 * np.cos(a), 2.5 * np.sin(a), 0.6), (0, 0, 0.1))
-        K = c.K.copy()
-        K[0, 2] += 6.0 * i - 5       # principal points off centre, fx != fy
-        K[1, 1] *= 1.01
-        dist = np.array([-0.05, 0.01, 0.0008, -0.0005, 0.002]) * (1 + 0.1 * i)
-        cams.append(Camera(c.name, SIZE, K, dist, c.R, c.t))
-    return CameraRig(cams)
-
-
 @pytest.mark.parametrize("n_cameras", [4, 12])
 def test_aniposelib_loads_projects_and_triangulates_like_us(tmp_path, n_cameras):
-    rig = make_rig(n_cameras)
+    rig = make_rig(n_cameras, dist=[-0.05, 0.01, 0.0008, -0.0005, 0.002])
     calib = tmp_path / "calibration.toml"
     write_calibration(rig, calib)
     rng = np.random.default_rng(n_cameras)

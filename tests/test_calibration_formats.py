@@ -7,6 +7,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from calibration_rigs import SIZE, make_rig
 
 from batbench.cameras import Camera, CameraRig
 from batbench.errors import CalibrationError, FormatError
@@ -14,22 +15,6 @@ from batbench.io import read_calibration, write_calibration, write_dlt_coefficie
 from batbench.io.argus import read_argus_calibration
 from batbench.io.calibration_formats import detect_calibration_format, read_any_calibration
 from batbench.io.opencv_yaml import read_opencv_calibration, write_opencv_calibration
-
-SIZE = (1280, 800)
-
-
-def make_rig(n=3, dist=None) -> CameraRig:
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / n
-        c = Camera.look_at(f"hs{i + 1}", SIZE, 1400.0 + 50 * i,
-                           (2.5 * np.cos(a), 2.5 * np.sin(a), 0.6), (0, 0, 0.1))
-        K = c.K.copy()
-        K[0, 2] += 7.0 * i - 5       # principal points off centre, fx != fy
-        K[1, 1] *= 1.01
-        d = np.zeros(5) if dist is None else np.asarray(dist) * (1 + 0.1 * i)
-        cams.append(Camera(c.name, SIZE, K, d, c.R, c.t))
-    return CameraRig(cams)
 
 
 def cloud(n=200, seed=0):
