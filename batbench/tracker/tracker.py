@@ -923,7 +923,7 @@ class Tracker:
 
     def _first_data_frame(self) -> int:
         """Position of the first frame with any 2D point (0 when there is none)."""
-        seen = np.isfinite(self._obs[1]).all(-1).any((1, 2))
+        seen = self.data_points > 0
         return int(np.argmax(seen)) if seen.any() else 0
 
     def _time_reversed(self, g: Gaussian) -> Gaussian:
