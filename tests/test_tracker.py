@@ -267,6 +267,8 @@ def test_streaming_smoother_equals_the_batch_smoother(sequence):
     records' predictions equal the forward pass's priors bit for bit, the result equals the batch
     smoother over the stored posteriors bit for bit, and a correction is smoothed with the
     corrected posterior (never a stale record)."""
+    from threadpoolctl import threadpool_limits
+
     from batbench.filtering import Gaussian, PredictionRecord
     from batbench.filtering import smooth as batch_smooth
 
@@ -283,7 +285,9 @@ def test_streaming_smoother_equals_the_batch_smoother(sequence):
         idx = list(range(t.initial_frame, t.frame + 1))     # frame numbers = positions here
         posts = Gaussian(t.ds.state_mean.values[idx], t.ds.chol_cov.values[idx])
         records = PredictionRecord.stack([t.prediction_record(k) for k in idx[:-1]])
-        return idx, batch_smooth(posts, records, constraint=t.pose_constraint)
+        # on the tracker's one BLAS thread: with more, LAPACK rounds otherwise (1e-14)
+        with threadpool_limits(limits=t.config.blas_threads, user_api="blas"):
+            return idx, batch_smooth(posts, records, constraint=t.pose_constraint)
 
     for k in range(t.initial_frame, t.frame):
         record = t.prediction_record(k)
@@ -420,3 +424,45 @@ def test_time_reversal_negates_rates_only(sequence):
     np.testing.assert_array_equal(back.mean[lay.q], g.mean[lay.q])
     assert (np.diag(back.chol_cov) >= 0).all()
     np.testing.assert_allclose(tracker._time_reversed(back).covariance, g.covariance)
+
+
+def test_the_tracker_does_its_linear_algebra_on_the_configured_blas_threads(sequence,
+                                                                            monkeypatch):
+    """Every stage runs on ``config.blas_threads``, whatever the caller's BLAS uses.
+
+    A batch worker has one BLAS thread; with more, LAPACK's rounding differs and a serial
+    run's track would not equal the workers' (it did, by 1e-14, through the constructor's
+    Cholesky of the process noise; the stepwise methods called on their own, the records for
+    the smoother and the skin drift were also outside the limit)."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import batbench.tracker.skin as skin
+    import batbench.tracker.tracker as tracker_module
+
+    seen = []
+
+    def recording(function):
+        def wrapped(*args, **kwargs):
+            seen.append((function.__name__, max(p["num_threads"] for p in threadpool_info()
+                                                if p["user_api"] == "blas")))
+            return function(*args, **kwargs)
+        return wrapped
+
+    monkeypatch.setattr(tracker_module, "chol_process_noise",
+                        recording(tracker_module.chol_process_noise))
+    monkeypatch.setattr(skin, "estimate_skin_drift", recording(skin.estimate_skin_drift))
+    monkeypatch.setattr(tracker_module, "ukf_predict", recording(tracker_module.ukf_predict))
+    with threadpool_limits(limits=2, user_api="blas"):
+        tracker = Tracker(sequence, config=TrackerConfig(blas_threads=1))
+        tracker.initialize()
+        tracker.run(stop=int(tracker.ds["frame"][5]), progress=False)
+        tracker.predict()                   # the stepwise calls on their own, as a script may
+        tracker.measure()
+        tracker.update()
+        tracker.prediction_record(tracker.frame - 1)
+        tracker.follow_skin()
+        outside = max(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+    assert outside == 2                         # the caller's setting is restored afterwards
+    assert {name for name, _ in seen} == {"chol_process_noise", "estimate_skin_drift",
+                                          "predict"}
+    assert all(threads == 1 for _, threads in seen), seen

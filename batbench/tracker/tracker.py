@@ -143,6 +143,20 @@ def _evidence_for_mode(mode):
     raise InputError(f"Tracker mode must be 'markers' or 'images', got {mode!r}")
 
 
+def _on_blas_threads(method):
+    """Run a public Tracker method on ``config.blas_threads`` BLAS threads.
+
+    With more threads LAPACK rounds otherwise, so a track made in a process whose BLAS is
+    threaded would differ (by 1e-14) from a batch worker's, which has one thread; a nested call
+    (``step`` calling ``predict``) enters threadpoolctl only once.
+    """
+    @functools.wraps(method)
+    def on_blas_threads(self, *args, **kwargs):
+        with self._blas_limits():
+            return method(self, *args, **kwargs)
+    return on_blas_threads
+
+
 class Tracker:
     """Track an articulated animal through a multi-camera sequence.
 
@@ -214,9 +228,10 @@ class Tracker:
         if self.config.process_noise is None:
             self.config = replace(self.config,
                                   process_noise=ProcessNoise.for_model(self.model.name))
-        self._set_dynamics()
-        self._obs = self._align_observations(observations, sequence)
         self._blas_depth = 0
+        with self._blas_limits():
+            self._set_dynamics()
+        self._obs = self._align_observations(observations, sequence)
         if personalise and animal is None:
             # its least squares and normal equations are as small as the filter's: one BLAS
             # thread, like tracking (unlimited, a batch's workers would also fight over cores)
@@ -705,6 +720,7 @@ class Tracker:
             raise TrackerStateError(f"this call needs the tracker to be {' or '.join(stages)}; "
                                     f"it is {self._stage} (order: {order})")
 
+    @_on_blas_threads
     def predict(self):
         """SR-UKF time update to the next frame; predicted markers and their covariance.
 
@@ -764,6 +780,7 @@ class Tracker:
         cov = np.stack([np.stack([uu, uv_], -1), np.stack([uv_, vv], -1)], -2)
         return mean, cov.reshape(*uv.shape[1:], 2)
 
+    @_on_blas_threads
     def measure(self):
         """Collect the measurements of the predicted frame (marker mode: its observations).
 
@@ -808,6 +825,7 @@ class Tracker:
         self._stage = "measured"
         return uv
 
+    @_on_blas_threads
     def update(self):
         """SR-UKF measurement update with the quaternion projection; writes the frame.
 
@@ -991,6 +1009,7 @@ class Tracker:
             + f"; the track starts at frame {int(self._obs[0][first])}")
         return True
 
+    @_on_blas_threads
     def calibrate_noise(self, n_frames=80, *, iterations=3):
         """Scale the data's 2D noise until the filter's NIS per measurement is 1.
 
@@ -1048,6 +1067,7 @@ class Tracker:
                                  f"{self.model.marker_names[int(np.argmax(self._skin_var))]})")
         return total
 
+    @_on_blas_threads
     def follow_skin(self, ds=None) -> xr.Dataset:
         """The track with each marker's skin drift added to its 3D (:mod:`batbench.tracker.skin`).
 
@@ -1104,6 +1124,7 @@ class Tracker:
             self._blas_depth -= 1
 
     # ------------------------------------------------------------------ corrections, rewind
+    @_on_blas_threads
     def correct(self, camera, marker, uv, sigma=None, *, snap=True, frame=None):
         """A user's correction of one marker in one camera at the current frame (§3.6).
 
@@ -1159,6 +1180,7 @@ class Tracker:
             raise InputError(f"unknown marker {name!r}; markers are "
                              f"{', '.join(self.model.marker_names)}") from None
 
+    @_on_blas_threads
     def rewind(self, frame):
         """Go back to the posterior of an earlier tracked frame; later frames become NaN.
 
@@ -1401,6 +1423,7 @@ class Tracker:
             self.step()
             yield self.frame
 
+    @_on_blas_threads
     def correct_at(self, frame, camera, marker, uv, sigma=None, *, snap=True):
         """A correction of any frame: the current, an earlier tracked one, or a later one.
 
@@ -1465,6 +1488,7 @@ class Tracker:
         ``config.enforce_limits``."""
         return self._constraint
 
+    @_on_blas_threads
     def prediction_record(self, frame) -> PredictionRecord:
         """What the smoother needs of the prediction from ``frame`` to the next: made again from
         the frame's posterior, equal bit for bit to the forward pass's prediction.
@@ -1486,6 +1510,7 @@ class Tracker:
                       self.model.marker_names[c.marker], c.uv, c.sigma, c.snapped)
                      for c in self._corrections)
 
+    @_on_blas_threads
     def undo(self):
         """Take back the latest correction and re-run its frame without it.
 
