@@ -13,7 +13,11 @@ distortion, since a DLT cannot hold it) with 0.7 px Gaussian noise; the data's o
 protocol below). The 2D points are written as a DLTdv8 ``xypts.csv`` (origin top-left, first
 pixel centre 1, so the track command gets ``--origin top-left``) with the rig's 11-parameter DLT
 coefficients in the same convention, and a marker map (:data:`BROWN_MAP`; the sternum and the
-lumbar marker are custom markers on the body). The reference is the lab's 3D itself. Bone
+lumbar marker are custom markers on the body). With ``--calibration-error PX`` the coefficients
+written are those of a rig ``PX`` px RMS off the one that projected
+(:func:`batbench.sim.perturb_rig`), as a real wand calibration is (easyWand: 1-2 px median);
+the reference stays the true 3D, so this is harsher than a lab's check against its own
+triangulation, which shares its calibration's error. The reference is the lab's 3D itself. Bone
 lengths in the track (``segment_length(segment)``, when the tracker writes it) are compared with
 the mean distance between the data's markers at either end of a bone.
 
@@ -56,7 +60,7 @@ the triangulation rows are scored regardless.
 
 Usage: ``python benchmarks/real_data.py [--flights 1 2 3 4] [--seeds 0] [--frames N] [--fast]
 [--parts brown starling control] [--no-smooth] [--track-args "--allow-unobserved"] [--keep DIR]
-[--json]``
+[--calibration-error PX] [--json]``
 """
 
 from __future__ import annotations
@@ -86,7 +90,7 @@ from batbench.io import (
     write_dlt_coefficients,
     write_dltdv_points,
 )
-from batbench.sim import corridor_rig
+from batbench.sim import corridor_rig, perturb_rig
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "sample_flight"
@@ -359,7 +363,7 @@ def _tracker_rows(run, markers, reference, masks, n_frame, names):
 
 # ------------------------------------------------------------------------------ brown bat
 def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, track_args=(),
-                 workdir, timeout=1800.0):
+                 workdir, timeout=1800.0, calibration_error=0.0):
     """Project one Brown flight through a simulated rig, hide, track and score it.
 
     Parameters
@@ -376,6 +380,11 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
         Further options to ``batbench track`` (default none: the command as a user types it).
     workdir : Path, keyword-only
         Where the DLTdv files and the tracks are written.
+    timeout : float, keyword-only
+        Seconds per track run.
+    calibration_error : float, keyword-only
+        Reprojection RMS (px) by which the DLT coefficients written differ from the rig that
+        projected (:func:`batbench.sim.perturb_rig`); 0, the default, writes the rig itself.
 
     Returns
     -------
@@ -395,12 +404,12 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
     result.update(markers_through_rig(
         reference, {n: BROWN_MAP[n] for n in names}, np.random.default_rng([seed, 0, flight]),
         bones=BROWN_BONES, smooth=smooth, track_args=track_args, workdir=workdir,
-        timeout=timeout))
+        timeout=timeout, calibration_error=calibration_error))
     return result
 
 
 def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, track_args=(),
-                        workdir, timeout=1800.0):
+                        workdir, timeout=1800.0, calibration_error=0.0):
     """3D markers through a simulated rig, hidden, written as DLTdv files, tracked and scored.
 
     Parameters
@@ -420,9 +429,11 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
     names = list(mapping)
     reference = np.asarray(reference, dtype=float)
     n_frame = len(reference)
-    rng_rig, rng_noise, rng_hide = rng.spawn(3)
+    # a fourth stream for the calibration error: the first three are those of spawn(3)
+    rng_rig, rng_noise, rng_hide, rng_calibration = rng.spawn(4)
     rig = corridor_rig(reference, n_camera=4, size=IMAGE_SIZE, rng=rng_rig)
     uv = rig.project(reference)                                  # (frame, camera, marker, 2)
+    calibration = perturb_rig(rig, reference, calibration_error, rng=rng_calibration)
     uv = uv + rng_noise.normal(scale=NOISE_PX, size=uv.shape)
     available = np.all(np.isfinite(uv), axis=-1)
     hidden = hide_runs(available, rng=rng_hide)
@@ -436,7 +447,7 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
     # alike, hence --origin top-left below (the command's default is DLTdv 5-7's bottom-left)
     write_dltdv_points(points, names, uv_kept, origin="top-left", index_base=1)
     write_dlt_coefficients(coefs, np.stack([camera_to_dlt(c, origin="top-left", index_base=1)
-                                            for c in rig.cameras]))
+                                            for c in calibration.rig.cameras]))
     _write_marker_map(mapfile, mapping)
 
     # the baseline reads the files back, as the CLI does, and triangulates frame by frame
@@ -448,6 +459,7 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
     masks = _masks(scored, views, tri)
     result = {
         "frames": n_frame, "markers": names,
+        "calibration_error_px": calibration.rms_px,
         "observations_2d": int(available.sum()), "hidden_2d": int(hidden.sum()),
         "hidden_fraction": float(hidden.sum() / available.sum()),
         "hidden_points": int(scored.sum()), "fully_hidden_points": int(masks["fully_hidden"].sum()),
@@ -475,7 +487,8 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
     return result
 
 
-def control_flight(seed, *, frames=None, smooth=True, track_args=(), workdir, timeout=1800.0):
+def control_flight(seed, *, frames=None, smooth=True, track_args=(), workdir, timeout=1800.0,
+                   calibration_error=0.0):
     """The bundled simulated sample's true markers through the same chain: a positive control.
 
     All 32 ``bat52`` markers of ``data_samples/sample_flight/truth.nc``, mapped one to one
@@ -494,7 +507,8 @@ def control_flight(seed, *, frames=None, smooth=True, track_args=(), workdir, ti
     result = {"flight": "sample (simulated, bat52)", "seed": seed}
     result.update(markers_through_rig(
         reference, {n: n for n in names}, np.random.default_rng([seed, 2, 0]),
-        smooth=smooth, track_args=track_args, workdir=workdir, timeout=timeout))
+        smooth=smooth, track_args=track_args, workdir=workdir, timeout=timeout,
+        calibration_error=calibration_error))
     return result
 
 
@@ -633,6 +647,9 @@ def main(argv=None):
     parser.add_argument("--keep", type=Path, default=None,
                         help="write the DLTdv files and tracks here (default: a temporary dir)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="per track run, s")
+    parser.add_argument("--calibration-error", type=float, default=0.0, metavar="PX",
+                        help="brown/control: the DLT written is this many px RMS off the rig "
+                             "that projected (real easyWand calibrations: 1-2 px median)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if args.fast:
@@ -646,13 +663,15 @@ def main(argv=None):
         "hide_fraction": HIDE_FRACTION, "run_frames": list(RUN_FRAMES),
         "brown_noise_px": NOISE_PX, "brown_image_size": list(IMAGE_SIZE),
         "brown_fps": BROWN_FPS, "track_args": track_args,
+        "brown_calibration_error_px": args.calibration_error,
         "hidden_point": "(frame, marker) with >= 1 hidden view and a finite reference",
         "recovered": "a finite 3D estimate at a hidden point"}}
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
         if "brown" in args.parts:
             results["brown_bat_3d"] = [
-                brown_flight(f, s, frames=args.frames, workdir=root / f"brown_{f}_{s}", **common)
+                brown_flight(f, s, frames=args.frames, workdir=root / f"brown_{f}_{s}",
+                             calibration_error=args.calibration_error, **common)
                 for s in args.seeds for f in args.flights]
         if "starling" in args.parts:
             results["starling"] = [starling(s, workdir=root / f"starling_{s}", **common)
@@ -660,7 +679,9 @@ def main(argv=None):
         if "control" in args.parts:
             del common["realdata"]
             results["control"] = [control_flight(s, frames=args.frames,
-                                                 workdir=root / f"control_{s}", **common)
+                                                 workdir=root / f"control_{s}",
+                                                 calibration_error=args.calibration_error,
+                                                 **common)
                                   for s in args.seeds]
     if args.json:
         print(json.dumps(results))

@@ -156,6 +156,33 @@ def test_the_dltdv_files_written_read_back_to_the_rig(tmp_path):
     np.testing.assert_allclose(triangulate(rec.rig, obs), xyz, atol=1e-6)
 
 
+
+def test_a_calibration_error_is_in_the_coefficients_written_only(real_data, tmp_path):
+    """--calibration-error: the same pixels and hiding, coefficients that many px RMS off."""
+    rng = np.random.default_rng(3)
+    xyz = rng.uniform(-0.1, 0.1, size=(30, 3, 3)) + [0.0, 0.0, 1.0]
+    mapping = {"a": "left_wrist", "b": "left_elbow", "c": "left_shoulder"}
+    rows, recordings = {}, {}
+    for px in (0.0, 1.5):
+        work = tmp_path / str(px)
+        # an unknown option: the track command fails at once, the files and rows remain
+        rows[px] = real_data.markers_through_rig(
+            xyz, mapping, np.random.default_rng([5, 0, 1]), smooth=False,
+            track_args=["--no-such-option"], workdir=work, calibration_error=px)
+        recordings[px] = load_dltdv_recording(work / "xypts.csv", work / "dltCoefs.csv",
+                                              origin="top-left", size=real_data.IMAGE_SIZE)
+    np.testing.assert_array_equal(recordings[0.0].observations["uv"].values,
+                                  recordings[1.5].observations["uv"].values)
+    assert rows[0.0]["hidden_2d"] == rows[1.5]["hidden_2d"] > 0
+    assert rows[0.0]["calibration_error_px"] == 0.0
+    assert rows[1.5]["calibration_error_px"] == pytest.approx(1.5, rel=1e-6)
+    off = recordings[1.5].rig.project(xyz) - recordings[0.0].rig.project(xyz)
+    assert np.sqrt(np.mean(np.sum(off ** 2, axis=-1))) == pytest.approx(1.5, rel=1e-3)
+    assert rows[1.5]["tracker_filtered"]["status"] == "failed"
+    # triangulating with the wrong calibration costs the baseline accuracy
+    assert (rows[1.5]["triangulation"]["hidden"]["overall"]["median_mm"]
+            > rows[0.0]["triangulation"]["hidden"]["overall"]["median_mm"])
+
 # ------------------------------------------------------------------------------ end to end
 def test_short_end_to_end_run_gives_a_finite_table(real_data, realdata_dir, capsys):
     report = real_data.main(["--fast", "--frames", "100", "--realdata", str(realdata_dir),
