@@ -45,6 +45,7 @@ from batbench.tracker.initialize import (
     drop_inconsistent_clicks,
     fit_initial_pose,
 )
+from batbench.tracker.skin import _marker_rotations
 
 __all__ = ["Personalisation", "personalise", "PersonalisationError"]
 
@@ -182,22 +183,35 @@ def personalise(model, rig, uv, sigma, *, joint_prior_mean, joint_prior_std, ava
     # "disagree" means is the recording's own epipolar scatter, not the sigma a points file
     # happens to carry: a real calibration is pixels off (median DLT residuals of 1-4 px)
     floor = _epipolar_sigma(rig, uv[chosen])
-    messages, frames, starts, clean = [], [], [], []
+    messages, frames, starts, clean, rms_seen = [], [], [], [], []
     for f in tqdm(chosen, disable=not progress, desc="personalising: starting poses",
                   unit="frame"):
         s = np.fmax(np.where(np.isfinite(sigma[f]), sigma[f], 1.0), floor)
         u, dropped = drop_inconsistent_clicks(rig, uv[f], s, model.marker_names,
                                               max_epipolar_sigma=max_epipolar_sigma)
-        # the first frame tries six postures; the next ones two: the typical posture and the
-        # last frame's (the flight moves on smoothly)
-        postures = [prior_mean, starts[-1][0][model.joint_slice]] if starts else None
-        try:
-            fit = fit_initial_pose(model, rig, u, s, joint_prior_mean=prior_mean,
-                                   joint_prior_std=prior_std, allow_unobserved=True,
-                                   available=available, start_postures=postures)
-        except InitializationError as exc:
-            messages.append(f"frame {f}: not used ({exc})")
-            continue
+        kwargs = dict(joint_prior_mean=prior_mean, joint_prior_std=prior_std,
+                      allow_unobserved=True, available=available)
+        fit = None
+        if starts:
+            # the flight moves on smoothly: start from the last frame's pose (one 2D fit, not
+            # a rigid 3D fit per posture tried and then a 2D fit: a third of the time). Where
+            # that fits clearly worse than the frames before, it fell into another minimum
+            try:
+                fit = fit_initial_pose(model, rig, u, s, q_guess=starts[-1][0], **kwargs)
+            except InitializationError:
+                fit = None
+            if fit is not None and fit.rms_whitened > 1.5 * np.median(rms_seen):
+                fit = None
+        if fit is None:
+            # the first frame tries six postures; a frame the warm start failed two: the
+            # typical posture and the last frame's
+            postures = [prior_mean, starts[-1][0][model.joint_slice]] if starts else None
+            try:
+                fit = fit_initial_pose(model, rig, u, s, start_postures=postures, **kwargs)
+            except InitializationError as exc:
+                messages.append(f"frame {f}: not used ({exc})")
+                continue
+        rms_seen.append(fit.rms_whitened)
         messages += [f"frame {f}: dropped the view of {d}" for d in dropped]
         frames.append(f)
         starts.append((fit.q, fit.scale))
@@ -268,10 +282,28 @@ class _Problem:
         probes[np.arange(n_pose), :, np.arange(n_pose)] += step
         rl = self.whitened(probes, np.broadcast_to(g, (n_pose, g.size)))     # (n_pose, K, ...)
         Jl = ((rl - r0).reshape(n_pose, K, -1) / step).transpose(1, 2, 0)
-        n_glob = g.size
-        gp = np.repeat(g[None], n_glob, 0) + step * np.eye(n_glob)
-        rg = self.whitened(np.broadcast_to(P, (n_glob, *P.shape)), gp)
-        Jg = ((rg - r0).reshape(n_glob, K, -1) / step).transpose(1, 2, 0)
+        # size and bone lengths by differences; the offsets exactly: a marker is affine in its
+        # own offset (anchor + R_segment d size), so its columns are w * J_projection R size
+        # (two thirds of the probes, and all of them evaluated every frame, before)
+        n_glob, n_fd = g.size, 1 + self.n_seg
+        gp = np.repeat(g[None, :], n_fd, 0)
+        gp[np.arange(n_fd), np.arange(n_fd)] += step
+        rg = self.whitened(np.broadcast_to(P, (n_fd, *P.shape)), gp)
+        Jg = np.zeros((K, r0[0].size, n_glob))
+        Jg[..., :n_fd] = ((rg - r0).reshape(n_fd, K, -1) / step).transpose(1, 2, 0)
+        if self.free.size:
+            scale, lengths, offsets = self.unpack_global(g)
+            q = self.poses(P)
+            xyz = self.model.marker_positions(q, lengths=lengths, scale=scale,
+                                              offsets=offsets)                 # (K, M, 3)
+            f = self.free
+            rot = _marker_rotations(self.model, q, scale)[:, f]               # (K, F, 3, 3)
+            Jp = projection_jacobian(self.rig, xyz[:, f])                     # (K, C, F, 2, 3)
+            d = np.einsum("kcfai,kfij->kcfaj", Jp, rot) * (
+                scale * self.model.scale * self.w[:, :, f])[..., None, None]
+            block = np.zeros((K, r0.shape[1], self.model.n_marker, 2, f.size, 3))
+            block[:, :, f, :, np.arange(f.size), :] = np.moveaxis(d, 2, 0)
+            Jg[..., n_fd:] = block.reshape(K, -1, f.size * 3)
         return Jl, Jg
 
 
@@ -366,14 +398,18 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
         ``B (K, n_pose, n_glob)``, shared ``Cg``, and the right-hand sides ``bl``, ``bg``."""
         Jl, Jg = prob.jacobians(P, g, r)
         _, wt = robust(r)
-        W = np.repeat(wt, 2, axis=-1).reshape(K, -1)                       # (K, C*M*2)
-        rf = r.reshape(K, -1)
-        A = np.einsum("kri,kr,krj->kij", Jl, W, Jl)
+        W = np.repeat(wt, 2, axis=-1).reshape(K, -1, 1)                    # (K, C*M*2, 1)
+        rf = r.reshape(K, -1, 1)
+        # batched matrix products, not three-operand einsums (those loop naively: they were
+        # 40% of a personalisation's time)
+        JlW = np.swapaxes(Jl * W, 1, 2)                                    # (K, n_pose, R)
+        A = JlW @ Jl
         A[:, np.arange(n_pose), np.arange(n_pose)] += 1 / p_prior_std**2
-        B = np.einsum("kri,kr,krj->kij", Jl, W, Jg)
-        Cg = np.einsum("kri,kr,krj->ij", Jg, W, Jg) + np.diag(1 / g_prior_std**2)
-        bl = -np.einsum("kri,kr,kr->ki", Jl, W, rf) - (P - p_prior_mean) / p_prior_std**2
-        bg = -np.einsum("kri,kr,kr->i", Jg, W, rf) - g / g_prior_std**2
+        B = JlW @ Jg
+        JgW = Jg * W
+        Cg = JgW.reshape(-1, n_glob).T @ Jg.reshape(-1, n_glob) + np.diag(1 / g_prior_std**2)
+        bl = -(JlW @ rf)[..., 0] - (P - p_prior_mean) / p_prior_std**2
+        bg = -JgW.reshape(-1, n_glob).T @ rf.reshape(-1) - g / g_prior_std**2
         return A, B, Cg, bl, bg
 
     def solve(P, g):
@@ -389,7 +425,7 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
                 Cd = Cg + lam * np.diag(np.diag(Cg))
                 AiB = np.linalg.solve(Ad, B)                           # (K, n_pose, n_glob)
                 Aib = np.linalg.solve(Ad, bl[..., None])[..., 0]
-                schur = Cd - np.einsum("kij,kil->jl", B, AiB)
+                schur = Cd - B.reshape(-1, n_glob).T @ AiB.reshape(-1, n_glob)
                 dg = np.linalg.solve(schur, bg - np.einsum("kij,ki->j", B, Aib))
                 dP = Aib - np.einsum("kij,j->ki", AiB, dg)
                 P_new, g_new = np.clip(P + dP, lo, hi), g + dg
@@ -422,7 +458,7 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     # ---- standard deviations of the shared parameters: the Schur complement at the solution
     A, B, Cg, _, _ = normal_equations(P, g, r)
     AiB = np.linalg.solve(A, B)                                       # d pose / d shared
-    schur = Cg - np.einsum("kij,kil->jl", B, AiB)
+    schur = Cg - B.reshape(-1, n_glob).T @ AiB.reshape(-1, n_glob)
     # residual rows minus parameters; the priors' rows (K n_j joints, n_glob shared) cancel
     # all but the frames' six free body parameters
     dof = max(n_obs - 6 * K, 1)
