@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import functools
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import xarray as xr
@@ -41,6 +41,7 @@ from batbench.schema import Source
 from batbench.tracker import validate
 from batbench.tracker.config import PosePrior, ProcessNoise, TrackerConfig
 from batbench.tracker.context import frame_context
+from batbench.tracker.corrections import Correction, Corrections, write_clicks
 from batbench.tracker.dynamics import (
     PoseConstraint,
     StateLayout,
@@ -58,16 +59,6 @@ __all__ = ["Tracker", "TrackerStateError", "MarkerEvidence"]
 
 class TrackerStateError(InputError):
     """A stepwise call made out of order (e.g. ``update()`` before ``predict()``)."""
-
-
-@dataclass(frozen=True)
-class _Correction:
-    frame: int
-    camera: int
-    marker: int
-    uv: tuple[float, float]
-    sigma: float
-    snapped: bool
 
 
 #: 2D points that are data (a points file, a simulation), as opposed to a user's clicks: the
@@ -247,7 +238,7 @@ class Tracker:
         self._title = title or "batbench track"
         self.evidence = evidence if evidence is not None else _evidence_for_mode(mode)
         self._allocate()
-        self._corrections: list[_Correction] = []
+        self._corrections = Corrections()
         # the posteriors live in the store (state_mean, chol_cov): frames _init_index.._index;
         # of the priors only the latest two are kept (the frame being processed, and the
         # current one for a correction), others are made again from their posterior
@@ -463,7 +454,8 @@ class Tracker:
     @property
     def ds(self) -> xr.Dataset:
         """The track Dataset (DESIGN.md contract), filled as tracking goes on."""
-        self._write_corrections(self._ds)
+        self._corrections.write(self._ds, self._obs[0], self.rig.names,
+                                self.model.marker_names)
         return self._ds
 
     def frame_values(self, name: str, frame) -> np.ndarray:
@@ -562,7 +554,7 @@ class Tracker:
         self._init_clicked = clicked
         if clicks is None or not again:
             self._given_clicks = (index, uv.copy(), sig.copy())   # before corrections: undo()
-        self._apply_corrections(index, uv, sig)       # corrections made at the initial frame
+        self._corrections.apply(index, uv, sig)       # corrections made at the initial frame
         fit = self._fit_pose(uv, sig, q_guess=q_guess,
                              allow_unobserved=self.config.allow_unobserved or not clicked)
         for d in fit.dropped:
@@ -582,12 +574,6 @@ class Tracker:
         self._write_posterior(index, posterior, uv)
         self._stage = "updated"
         return fit
-
-    def _apply_corrections(self, index, uv, sig):
-        """Put the corrections of frame position ``index`` into ``uv`` and ``sig`` (in place)."""
-        for c in self._corrections:
-            if c.frame == index:
-                uv[c.camera, c.marker], sig[c.camera, c.marker] = c.uv, c.sigma
 
     def _fit_pose(self, uv, sig, *, allow_unobserved, q_guess=None):
         """The initial fit (eq. 2-6) of one frame's points with this tracker's model and prior;
@@ -632,7 +618,7 @@ class Tracker:
         _, obs_uv, obs_sigma, _ = self._obs
         uv = obs_uv[i].copy()
         sig = np.where(np.isfinite(obs_sigma[i]), obs_sigma[i], self.config.marker_sigma_px)
-        self._apply_corrections(i, uv, sig)
+        self._corrections.apply(i, uv, sig)
         try:
             fit = self._fit_pose(uv, sig, allow_unobserved=True)
         except InitializationError:
@@ -815,10 +801,7 @@ class Tracker:
         rejected = seen & (maha > gate)
         uv[rejected] = np.nan
         self._arrays["n_rejected"][i] = int(rejected.sum())
-        for c in self._corrections:
-            if c.frame == i:
-                uv[c.camera, c.marker], sigma[c.camera, c.marker] = c.uv, c.sigma
-                source[c.camera, c.marker] = Source.USER
+        self._corrections.apply(i, uv, sigma, source)
         present = np.isfinite(uv).all(-1)
         source = np.where(present, source, Source.NONE).astype(np.int8)
         self._pending = (uv, np.where(present, sigma, np.nan), source)
@@ -984,8 +967,7 @@ class Tracker:
         rev = copy.copy(self)               # shares the model, dynamics and noise, not the store
         rev._obs = (np.arange(i0 - first + 1), uv[back], sig[back], src[back])
         rev.messages, rev._priors, rev._skin_cache, rev._click_obs = [], {}, None, None
-        rev._corrections = [replace(c, frame=i0 - c.frame) for c in self._corrections
-                            if first <= c.frame <= i0]
+        rev._corrections = self._corrections.time_reversed(i0, first)
         rev._allocate()
         start = self._posterior(i0)
         rev._index = rev._init_index = 0
@@ -1152,7 +1134,7 @@ class Tracker:
         c, m, uv, sigma = self._checked_correction(camera, marker, uv, sigma)
         uv, snapped = self._snap(int(c), uv, snap)
         target = self._index + 1 if self._stage in ("predicted", "measured") else self._index
-        self._corrections.append(_Correction(target, int(c), int(m), tuple(uv), sigma, snapped))
+        self._corrections.add(Correction(target, int(c), int(m), tuple(uv), sigma, snapped))
         if target == self._init_index and self._stage == "updated":
             index, clicks, sig = self._init_clicks
             return self.initialize(frame=int(self._obs[0][index]), clicks=clicks, sigma=sig)
@@ -1243,30 +1225,6 @@ class Tracker:
         proj = self.rig.project(self.model.marker_positions(
             g.mean[:n_q], scale=self.layout.scale_of(g.mean)))
         a["reprojection_error"][i] = np.linalg.norm(proj - uv_used, axis=-1)
-
-    def _write_corrections(self, ds):
-        n = len(self._corrections)
-        dim = "correction"
-        for name in [v for v in ds.data_vars if v.startswith("correction_")]:
-            del ds[name]
-        if not n:
-            return
-        c = self._corrections
-        ds["correction_frame"] = (dim, np.array([self._obs[0][k.frame] for k in c], np.int64),
-                                  {"long_name": "frame of a user correction"})
-        ds["correction_camera"] = (dim, np.array([self.rig.names[k.camera] for k in c], str),
-                                   {"long_name": "camera of a user correction"})
-        ds["correction_marker"] = (dim, np.array([self.model.marker_names[k.marker] for k in c],
-                                                 str), {"long_name": "marker corrected"})
-        ds["correction_uv"] = ((dim, schema.UV_AXIS), np.array([k.uv for k in c]),
-                               {"long_name": "corrected 2D position",
-                                **schema.pixel_attrs("correction_uv")})
-        ds["correction_sigma"] = (dim, np.array([k.sigma for k in c]),
-                                  {"long_name": "standard deviation of the correction",
-                                   **schema.pixel_attrs("correction_sigma")})
-        ds["correction_snapped"] = (dim, np.array([int(k.snapped) for k in c], np.int8),
-                                    {"long_name": "snapped to an image corner (1) or not (0)",
-                                     "units": "1"})
 
     def _record(self, k):
         """What the smoother needs of the prediction from frame position ``k``: made from the
@@ -1447,7 +1405,7 @@ class Tracker:
             c, m, uv, sigma = self._checked_correction(camera, marker, uv, sigma)
             uv, snapped = (self.evidence.snap(frame_context(self, i), int(c), uv) if snap
                            else (uv, False))
-            self._corrections.append(_Correction(i, int(c), int(m), tuple(uv), sigma, snapped))
+            self._corrections.add(Correction(i, int(c), int(m), tuple(uv), sigma, snapped))
             return None
         if i == self._init_index:
             self.rewind(frame)
@@ -1506,9 +1464,8 @@ class Tracker:
     def corrections(self) -> tuple:
         """The corrections made so far, oldest first: frame number, camera, marker, uv, sigma,
         snapped (as saved in the track's ``correction_*`` variables)."""
-        return tuple((int(self._obs[0][c.frame]), self.rig.names[c.camera],
-                      self.model.marker_names[c.marker], c.uv, c.sigma, c.snapped)
-                     for c in self._corrections)
+        return self._corrections.describe(self._obs[0], self.rig.names,
+                                          self.model.marker_names)
 
     @_on_blas_threads
     def undo(self):
@@ -1563,13 +1520,7 @@ class Tracker:
         if uv.shape != (C, M, 2):
             raise InputError(f"clicks must be (n_camera={C}, n_marker={M}, 2); got {uv.shape}")
         self._frame_index(frame)
-        for name in ("click_uv", "click_sigma"):
-            dims, units, long_name = schema.VARIABLES[name]
-            value = uv if name == "click_uv" else np.where(np.isfinite(uv[..., 0]), sigma,
-                                                           np.nan)
-            self._ds[name] = (dims, value.copy(), {"units": units, "long_name": long_name,
-                                                   **schema.pixel_attrs(name)})
-        self._ds.attrs["click_frame"] = int(frame)
+        write_clicks(self._ds, frame, uv, sigma)
 
     def close(self) -> None:
         """Stop the evidence's image reader thread (it restarts on demand)."""
