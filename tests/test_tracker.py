@@ -414,6 +414,25 @@ def test_frames_before_the_start_are_tracked_backward_then_forward(sequence, tra
     assert ds.q.notnull().all("dof").values[30:].all()
 
 
+def test_a_tracker_of_other_frames_shares_the_parts_and_starts_empty(sequence):
+    """The backward pass of track_before_start is made by Tracker._sharing: it must hold every
+    field a tracker made by __init__ holds (a field added to __init__ but not to _PARTS or
+    _begin fails here), the parts the very objects, the state its own."""
+    from batbench.tracker.corrections import Corrections
+
+    tracker = Tracker(sequence)
+    tracker.initialize()
+    frames, uv, sigma, source = tracker._obs
+    rev = Tracker._sharing(tracker, (np.arange(5), uv[4::-1], sigma[4::-1], source[4::-1]),
+                           Corrections())
+    assert set(vars(rev)) == set(vars(Tracker(sequence)))
+    for name in Tracker._PARTS:
+        assert getattr(rev, name) is getattr(tracker, name), name
+    assert rev.stage == "new" and rev.frame is None and rev.messages == []
+    assert rev._arrays is not tracker._arrays and rev.n_frames == 5
+    assert rev.ds.q.isnull().all()
+
+
 def test_time_reversal_negates_rates_only(sequence):
     tracker = Tracker(sequence)
     tracker.initialize()

@@ -10,7 +10,6 @@ and corner refinement on top of the same object.
 from __future__ import annotations
 
 import contextlib
-import copy
 import functools
 from dataclasses import replace
 
@@ -237,8 +236,24 @@ class Tracker:
             upper=None if limits is None else limits[:, 1])
         self._title = title or "batbench track"
         self.evidence = evidence if evidence is not None else _evidence_for_mode(mode)
+        self._begin(Corrections())
+        if self.config.noise_from_data and (personalise or animal is not None):
+            # learning the animal from the recording (or given it): learn the noise as well
+            self.calibrate_noise()
+
+    #: what a tracker is made of besides its frames and its track (set in ``__init__``): the
+    #: animal, the cameras, the dynamics, the noise and the evidence. :meth:`_sharing` gives
+    #: them to a tracker of other frames (``tests/test_tracker.py`` checks that the list and
+    #: ``__init__`` agree)
+    _PARTS = ("model", "config", "sequence", "personalisation", "_skin_var", "rig", "fps", "dt",
+              "layout", "scheme", "_joint_prior", "_F", "_chol_q", "_initial_rate_std",
+              "_available", "_h", "_constraint", "_title", "evidence")
+
+    def _begin(self, corrections):
+        """Start the track empty (stage "new") with ``corrections``: every field of the
+        track's state is set here, for :meth:`__init__` and :meth:`_sharing` alike."""
         self._allocate()
-        self._corrections = Corrections()
+        self._corrections = corrections
         # the posteriors live in the store (state_mean, chol_cov): frames _init_index.._index;
         # of the priors only the latest two are kept (the frame being processed, and the
         # current one for a correction), others are made again from their posterior
@@ -249,10 +264,34 @@ class Tracker:
         self._restart_attempts: list[int] = []
         self._stage = "new"
         self._pending = None        # measurements of the frame being processed
+        self._skin_cache = None     # (prior, J): the skin noise's Jacobian at that prediction
+        # the initialisation: its fit, its clicks after corrections, the clicks as given
+        # (undo), and whether they were a user's clicks (not the data's own points)
+        self._last_fit = self._init_clicks = self._given_clicks = None
+        self._init_clicked = False
         self.smoothed: xr.Dataset | None = None
-        if self.config.noise_from_data and (personalise or animal is not None):
-            # learning the animal from the recording (or given it): learn the noise as well
-            self.calibrate_noise()
+
+    @classmethod
+    def _sharing(cls, other, observations, corrections) -> Tracker:
+        """A new tracker of other frames made of ``other``'s parts (``_PARTS``, shared, not
+        copied), its track empty.
+
+        Parameters
+        ----------
+        other : Tracker
+        observations : tuple
+            ``(frames (F,), uv (F, C, M, 2), sigma (F, C, M), source (F, C, M))`` in model
+            marker order, as ``Tracker._obs`` (aligned already: taken as they are).
+        corrections : Corrections
+            Of these frames (positions in ``observations``).
+        """
+        new = cls.__new__(cls)
+        for name in cls._PARTS:
+            setattr(new, name, getattr(other, name))
+        new.messages, new._blas_depth = [], 0
+        new._obs, new._click_obs = observations, None
+        new._begin(corrections)
+        return new
 
     def _use_animal(self, animal):
         """The animal filmed: a Personalisation, a personalised model or an animal TOML."""
@@ -548,7 +587,8 @@ class Tracker:
         # clicks that leave a joint undetermined are an error naming what to click; a start on
         # imported points leaves such joints to the prior (later frames see them) and says so.
         # A re-fit with the stored clicks (a correction at the initial frame) keeps the rule.
-        again = clicks is not None and clicks is getattr(self, "_init_clicks", (None, None))[1]
+        again = clicks is not None and self._init_clicks is not None and \
+            clicks is self._init_clicks[1]
         clicked = self._init_clicked if again else clicks is not None or (
             self._click_obs is not None and (frame is None or frame == self._click_obs[0]))
         self._init_clicked = clicked
@@ -742,7 +782,7 @@ class Tracker:
         without skin noise. Computed once per prediction."""
         if self._skin_var is None or not np.any(self._skin_var > 0):
             return None
-        cached = getattr(self, "_skin_cache", None)
+        cached = self._skin_cache
         prior = self._prior(i)
         if cached is not None and cached[0] is prior:
             return cached[1]
@@ -964,14 +1004,11 @@ class Tracker:
             return False
         _, uv, sig, src = self._obs
         back = slice(i0, first - 1 if first else None, -1)
-        rev = copy.copy(self)               # shares the model, dynamics and noise, not the store
-        rev._obs = (np.arange(i0 - first + 1), uv[back], sig[back], src[back])
-        rev.messages, rev._priors, rev._skin_cache, rev._click_obs = [], {}, None, None
-        rev._corrections = self._corrections.time_reversed(i0, first)
-        rev._allocate()
+        # the same model, dynamics and noise on the frames in reverse order, a store of its own
+        rev = Tracker._sharing(self, (np.arange(i0 - first + 1), uv[back], sig[back], src[back]),
+                               self._corrections.time_reversed(i0, first))
         start = self._posterior(i0)
         rev._index = rev._init_index = 0
-        rev._restarts, rev._restart_attempts = [], []
         rev._write_posterior(0, self._time_reversed(start), self._arrays["observed_uv"][i0])
         rev._stage = "updated"
         rev.run(progress=False, before_start=False)
