@@ -15,14 +15,11 @@ from dataclasses import replace
 
 import numpy as np
 import xarray as xr
-from scipy import stats
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from batbench import schema
-from batbench.cameras import projection_jacobian
 from batbench.errors import InputError
-from batbench.features import mahalanobis_squared_2x2
 from batbench.filtering import (
     Gaussian,
     LinearTransition,
@@ -50,6 +47,16 @@ from batbench.tracker.dynamics import (
     transition_matrix,
 )
 from batbench.tracker.initialize import InitializationError, fit_initial_pose
+from batbench.tracker.measurement import (
+    MarkerEvidence,
+    MeasurementFunction,
+    chi2_quantile,
+    evidence_for_mode,
+    gate_outliers,
+    marker_moments,
+    measurement_noise,
+    skin_jacobian,
+)
 from batbench.tracker.record import FrameStore, VariableSpec
 from batbench.visibility import marker_visibility
 
@@ -63,74 +70,6 @@ class TrackerStateError(InputError):
 #: 2D points that are data (a points file, a simulation), as opposed to a user's clicks: the
 #: noise estimated from the recording applies to them
 _DATA_SOURCES = (Source.IMPORTED, Source.SIMULATED)
-
-
-@functools.lru_cache(maxsize=256)
-def _chi2_quantile(probability: float, dof: int) -> float:
-    """``stats.chi2.ppf`` (40 us a call), remembered: the tracker asks for few distinct ones."""
-    return float(stats.chi2.ppf(probability, dof))
-
-
-class _MeasurementModel:
-    """Batched h(x): states ``(k, n_state)`` -> pixels ``(k, n_camera * n_marker * 2)``.
-
-    Remembers its last input and output: the update evaluates it on the same sigma points the
-    prediction statistics were computed from, and an identical input gives an identical output.
-    """
-
-    def __init__(self, model, rig, layout, *, limits=None):
-        self.model, self.rig, self.layout = model, rig, layout
-        self.limits = limits            # (n_q, 2): sigma points are clipped into them
-        self._last = None
-
-    def pixels(self, x):
-        x = np.asarray(x, dtype=float)
-        if self._last is not None and self._last[0].shape == x.shape and np.array_equal(
-                self._last[0], x):
-            return self._last[1]
-        q = x[..., self.layout.q]
-        if self.limits is not None:
-            # sigma points beyond a joint limit are evaluated on the limit (sigma-point
-            # constraining, Kandepu, Foss & Imsland 2008): a joint that cannot go there must not
-            # pull the estimate towards a mirror solution that only exists past its limit
-            q = np.clip(q, self.limits[:, 0], self.limits[:, 1])
-        xyz = self.model.marker_positions(q, scale=self.layout.scale_of(x))
-        uv = self.rig.project(xyz)                                   # (k, C, M, 2)
-        self._last = (x.copy(), uv)
-        return uv
-
-    def __call__(self, x):
-        uv = self.pixels(x)
-        return uv.reshape(uv.shape[0], -1)
-
-
-class MarkerEvidence:
-    """Marker mode: the measurements of a frame are its 2D observations (no images).
-
-    The image mode provides the same two methods from optical flow and corners
-    (:class:`batbench.tracker.images.ImageEvidence`); both are given a frozen
-    :class:`~batbench.tracker.context.FrameContext` (the protocol: ``batbench.tracker.context``).
-    """
-
-    name = "markers"
-
-    def measure(self, context):
-        """``uv (C, M, 2)``, ``sigma (C, M)`` px and ``source (C, M)`` of ``context``'s frame."""
-        return context.observed
-
-    def snap(self, context, camera, uv):
-        """Without images there is nothing to snap to: the click is used as given."""
-        return uv, False
-
-
-def _evidence_for_mode(mode):
-    if mode in (None, "markers"):
-        return MarkerEvidence()
-    if mode == "images":
-        from batbench.tracker.images import ImageEvidence
-
-        return ImageEvidence()
-    raise InputError(f"Tracker mode must be 'markers' or 'images', got {mode!r}")
 
 
 def _on_blas_threads(method):
@@ -227,15 +166,15 @@ class Tracker:
             # thread, like tracking (unlimited, a batch's workers would also fight over cores)
             with self._blas_limits():
                 self._personalise(required=personalise is True)
-        self._h = _MeasurementModel(self.model, self.rig, self.layout,
-                                    limits=self.model.limits if self.config.enforce_limits
-                                    else None)
+        self._h = MeasurementFunction(self.model, self.rig, self.layout,
+                                      limits=self.model.limits if self.config.enforce_limits
+                                      else None)
         limits = self.model.limits if self.config.enforce_limits else None
         self._constraint = PoseConstraint(
             self.layout, lower=None if limits is None else limits[:, 0],
             upper=None if limits is None else limits[:, 1])
         self._title = title or "batbench track"
-        self.evidence = evidence if evidence is not None else _evidence_for_mode(mode)
+        self.evidence = evidence if evidence is not None else evidence_for_mode(mode)
         self._begin(Corrections())
         if self.config.noise_from_data and (personalise or animal is not None):
             # learning the animal from the recording (or given it): learn the noise as well
@@ -786,25 +725,13 @@ class Tracker:
         prior = self._prior(i)
         if cached is not None and cached[0] is prior:
             return cached[1]
-        xyz = self.model.marker_positions(prior.mean[self.layout.q],
-                                          scale=self.layout.scale_of(prior.mean))
-        J = projection_jacobian(self.rig, xyz) * np.sqrt(self._skin_var)[None, :, None, None]
+        J = skin_jacobian(self.model, self.rig, self.layout, prior.mean, self._skin_var)
         self._skin_cache = (prior, J)
         return J
 
     def _predicted_markers(self, prior):
         """Unscented mean ``(C, M, 2)`` and covariance ``(C, M, 2, 2)`` of the markers (px)."""
-        # the points that move pose or size: the update evaluates the same ones (cached in _h)
-        sp = self.scheme.sigma_points(prior, n_leading=self.layout.n_measured)
-        uv = self._h.pixels(sp.points)                                # (k, C, M, 2)
-        k = uv.shape[0]
-        flat = uv.reshape(k, -1)
-        mean = (sp.weights.mean @ flat).reshape(uv.shape[1:])
-        du, dv = np.moveaxis((flat - mean.reshape(-1)).reshape(uv.shape), -1, 0)
-        wc = sp.weights.covariance
-        uu, uv_, vv = (wc @ (a * b).reshape(k, -1) for a, b in ((du, du), (du, dv), (dv, dv)))
-        cov = np.stack([np.stack([uu, uv_], -1), np.stack([uv_, vv], -1)], -2)
-        return mean, cov.reshape(*uv.shape[1:], 2)
+        return marker_moments(self.scheme, prior, self._h, self.layout.n_measured)
 
     @_on_blas_threads
     def measure(self):
@@ -826,21 +753,9 @@ class Tracker:
         visible = self._arrays["visible"][i].astype(bool)
         if self.config.occlusion == "drop":
             uv[~visible] = np.nan
-        # outlier gate against the prediction
-        pred = self._arrays["predicted_uv"][i]
-        cov = self._arrays["predicted_uv_cov"][i] + np.eye(2) * (sigma**2)[..., None, None]
-        skin = self._skin_jacobian(i)
-        if skin is not None:                   # the marker's 3D skin noise, as each camera sees it
-            cov = cov + np.einsum("cmai,cmbi->cmab", skin, skin)
-        d = uv - pred
-        seen = np.isfinite(d).all(-1)
-        maha = np.full(seen.shape, np.nan)
-        if seen.any():
-            maha[seen] = mahalanobis_squared_2x2(cov[seen], d[seen])
-        gate = _chi2_quantile(1 - self.config.outlier_gate, 2)
-        rejected = seen & (maha > gate)
-        uv[rejected] = np.nan
-        self._arrays["n_rejected"][i] = int(rejected.sum())
+        self._arrays["n_rejected"][i] = gate_outliers(
+            uv, sigma, self._arrays["predicted_uv"][i], self._arrays["predicted_uv_cov"][i],
+            self._skin_jacobian(i), self.config.outlier_gate)
         self._corrections.apply(i, uv, sigma, source)
         present = np.isfinite(uv).all(-1)
         source = np.where(present, source, Source.NONE).astype(np.int8)
@@ -861,16 +776,7 @@ class Tracker:
         uv, sigma, source = self._pending
         prior = self._prior(i)
         z = uv.reshape(-1)
-        noise = np.repeat(np.nan_to_num(sigma, nan=1.0).reshape(-1), 2)
-        skin = self._skin_jacobian(i)
-        if skin is not None:
-            # a marker's skin moves it in 3D, one error for all its cameras: rows of one marker
-            # are correlated, R = diag(sigma²) + G Gᵀ with G = J_m s_m per marker
-            C, M = skin.shape[:2]
-            G = np.zeros((C, M, 2, M, 3))
-            G[:, np.arange(M), :, np.arange(M), :] = np.moveaxis(skin, 1, 0)
-            G = G.reshape(C * M * 2, M * 3)
-            noise = np.linalg.cholesky(np.diag(noise**2) + G @ G.T)
+        noise = measurement_noise(sigma, self._skin_jacobian(i))
         joint_std = np.sqrt(np.sum(prior.chol_cov[self.model.joint_slice] ** 2, axis=1))
         wide = self.config.iterate_above_deg > 0 and \
             np.degrees(joint_std.max()) > self.config.iterate_above_deg
@@ -898,7 +804,7 @@ class Tracker:
         a["nis"][i] = result.nis if n else np.nan
         a["log_likelihood"][i] = result.log_likelihood if n else np.nan
         rejected = int(a["n_rejected"][i])
-        if n and result.nis > _chi2_quantile(self.config.divergence_probability, n):
+        if n and result.nis > chi2_quantile(self.config.divergence_probability, n):
             a["diverged"][i] = 1
             self.messages.append(f"frame {self.frame}: innovation failed the gate "
                                  f"(NIS {result.nis:.0f} for {n} measurements)")
