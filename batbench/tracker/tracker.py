@@ -57,6 +57,7 @@ from batbench.tracker.measurement import (
     measurement_noise,
     skin_jacobian,
 )
+from batbench.tracker.observations import align_observations, clicks_as_arrays, first_good_frame
 from batbench.tracker.record import FrameStore, VariableSpec
 from batbench.visibility import marker_visibility
 
@@ -160,7 +161,9 @@ class Tracker:
         self._blas_depth = 0
         with self._blas_limits():
             self._set_dynamics()
-        self._obs = self._align_observations(observations, sequence)
+        aligned = align_observations(observations, self.model, self.rig, self.config,
+                                     n_frames=getattr(sequence, "n_frames", None))
+        self._obs, self._available, self._click_obs = aligned
         if personalise and animal is None:
             # its least squares and normal equations are as small as the filter's: one BLAS
             # thread, like tracking (unlimited, a batch's workers would also fight over cores)
@@ -321,60 +324,6 @@ class Tracker:
         v_std = np.empty(lay.n_q)
         v_std[pos], v_std[quat], v_std[joints] = self.config.initial_velocity_std
         self._initial_rate_std = np.where(has_prior, rate_std, v_std)
-
-    def _align_observations(self, obs, sequence):
-        """Observations as arrays in model-marker order: uv (F,C,M,2), sigma, source."""
-        M, C = self.model.n_marker, len(self.rig)
-        if obs is None:
-            n = getattr(sequence, "n_frames", None)
-            if n is None:
-                raise InputError("Tracker without observations needs a sequence with frames")
-            frames = np.arange(n)
-            uv = np.full((n, C, M, 2), np.nan)
-            self._available = np.ones(M, bool)
-            return frames, uv, np.full((n, C, M), np.nan), np.zeros((n, C, M), np.int8)
-        cols = self._marker_columns(obs, "observations", InputError)
-        self._available = np.zeros(M, bool)       # the markers the recording has at all
-        self._available[cols] = True
-        frames = np.asarray(obs[schema.FRAME].values)
-        n = frames.size
-        uv = np.full((n, C, M, 2), np.nan)
-        sigma = np.full((n, C, M), np.nan)
-        source = np.zeros((n, C, M), np.int8)
-        uv[:, :, cols] = obs["uv"].transpose(schema.FRAME, schema.CAMERA, schema.MARKER,
-                                             schema.UV_AXIS).values
-        if "sigma" in obs:
-            sigma[:, :, cols] = obs["sigma"].transpose(schema.FRAME, schema.CAMERA,
-                                                       schema.MARKER).values
-        if "source" in obs:
-            source[:, :, cols] = obs["source"].transpose(schema.FRAME, schema.CAMERA,
-                                                         schema.MARKER).values
-        seen = np.isfinite(uv).all(-1)
-        source[seen & (source == Source.NONE)] = Source.IMPORTED
-        sigma = np.where(seen & ~np.isfinite(sigma), self.config.marker_sigma_px, sigma)
-        self._click_obs = None
-        if "click_uv" in obs:
-            cuv = np.full((C, M, 2), np.nan)
-            csig = np.full((C, M), self.config.click_sigma_px)
-            cuv[:, cols] = obs["click_uv"].transpose(schema.CAMERA, schema.MARKER,
-                                                     schema.UV_AXIS).values
-            if "click_sigma" in obs:
-                csig[:, cols] = obs["click_sigma"].transpose(schema.CAMERA, schema.MARKER).values
-            self._click_obs = (int(obs.attrs.get("click_frame", frames[0])), cuv, csig)
-        return frames, uv, sigma, source
-
-    def _marker_columns(self, ds, what, error):
-        """Model-marker columns of a Dataset's markers, after checking its cameras and names."""
-        cams = [str(c) for c in ds[schema.CAMERA].values]
-        if cams != list(self.rig.names):
-            raise error(f"the {what}' cameras {cams} do not match the calibration's "
-                        f"{list(self.rig.names)} (same names, same order)")
-        markers = [str(m) for m in ds[schema.MARKER].values]
-        unknown = [m for m in markers if m not in self.model.marker_names]
-        if unknown:
-            raise error(f"{what} name markers {unknown} that model {self.model.name!r} does "
-                        "not have; map them with a marker map")
-        return [self.model.marker_names.index(m) for m in markers]
 
     def _allocate(self):
         frames = self._obs[0]
@@ -633,25 +582,8 @@ class Tracker:
             sig = np.where(np.isfinite(obs_sigma[index]), obs_sigma[index],
                            self.config.click_sigma_px) if sigma is None else sigma
             return uv, sig, index
-        if isinstance(clicks, xr.Dataset):
-            ds = clicks
-            if schema.FRAME in ds["uv"].dims:
-                if frame is None:
-                    frame = int(ds[schema.FRAME].values[0])
-                ds = ds.sel({schema.FRAME: frame})
-            uv = np.full((C, M, 2), np.nan)
-            sig = np.full((C, M), self.config.click_sigma_px)
-            cols = self._marker_columns(ds, "clicks", InitializationError)
-            uv[:, cols] = ds["uv"].transpose(schema.CAMERA, schema.MARKER, schema.UV_AXIS).values
-            if "sigma" in ds:
-                s = ds["sigma"].transpose(schema.CAMERA, schema.MARKER).values
-                sig[:, cols] = np.where(np.isfinite(s), s, self.config.click_sigma_px)
-        else:
-            uv = np.array(clicks, dtype=float)
-            if uv.shape != (C, M, 2):
-                raise InitializationError(f"clicks must be (n_camera={C}, n_marker={M}, 2) in "
-                                          f"model marker order; got {uv.shape}")
-            sig = np.full((C, M), self.config.click_sigma_px)
+        uv, sig, frame = clicks_as_arrays(clicks, frame, self.model, self.rig,
+                                          self.config.click_sigma_px)
         if sigma is not None:
             sig = np.broadcast_to(np.asarray(sigma, float), (C, M)).copy()
         index = self._frame_index(0 if frame is None and frames[0] == 0 else
@@ -659,22 +591,10 @@ class Tracker:
         return uv, sig, index
 
     def _first_good_frame(self) -> int:
-        """The earliest frame observed nearly as well as the best one.
-
-        "Observed" counts the markers seen in two or more cameras; the frame chosen is the first
-        with at least ``min(config.min_markers_init, 80% of the best frame's count)``, so that
-        few leading frames are lost to a start on the single best frame.
-        """
-        seen = np.isfinite(self._obs[1]).all(-1).sum(1) >= 2          # (F, M)
-        count = seen.sum(1)
-        best = int(count.max()) if count.size else 0
-        need = min(self.config.min_markers_init, int(np.ceil(0.8 * best)))
-        if best < 3:
-            raise InitializationError(
-                f"no frame has three markers seen in two or more cameras (the best has {best}); "
-                "pass frame= and clicks=")
-        index = int(np.flatnonzero(count >= need)[0])
-        self.messages.append(f"starting at frame {int(self._obs[0][index])}: {int(count[index])} "
+        """The earliest frame observed nearly as well as the best one
+        (:func:`~batbench.tracker.observations.first_good_frame`); says so in ``messages``."""
+        index, count, best = first_good_frame(self._obs[1], self.config.min_markers_init)
+        self.messages.append(f"starting at frame {int(self._obs[0][index])}: {count} "
                              f"markers seen in two or more cameras (the best frame has {best})")
         return index
 
