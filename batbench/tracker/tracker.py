@@ -32,7 +32,6 @@ from batbench.filtering import (
 )
 from batbench.filtering import predict as ukf_predict
 from batbench.model import load as load_model
-from batbench.model.rotations import quat_to_euler
 from batbench.schema import Source
 from batbench.tracker import validate
 from batbench.tracker.config import PosePrior, ProcessNoise, TrackerConfig
@@ -58,6 +57,7 @@ from batbench.tracker.measurement import (
     skin_jacobian,
 )
 from batbench.tracker.observations import align_observations, clicks_as_arrays, first_good_frame
+from batbench.tracker.posterior import write_posterior
 from batbench.tracker.record import FrameStore, VariableSpec
 from batbench.visibility import marker_visibility
 
@@ -1049,45 +1049,12 @@ class Tracker:
         self.smoothed = None
 
     # ------------------------------------------------------------------ outputs
-    def _moments(self, g: Gaussian):
-        """Angles (deg) and marker positions (m) with standard deviations, unscented."""
-        sp = self.scheme.sigma_points(g, n_leading=self.layout.n_measured)  # rates: no effect
-        x = sp.points
-        q = x[:, self.layout.q]
-        wm, wc = sp.weights.mean, sp.weights.covariance
-        joints = self.model.joint_slice
-        euler = quat_to_euler(q[:, self.model.quaternion_slice])
-        ref = euler[0]
-        dev_e = (euler - ref + np.pi) % (2 * np.pi) - np.pi             # unwrap about point 0
-        mean_e = ref + wm @ dev_e
-        var_e = wc @ (dev_e - (mean_e - ref)) ** 2
-        joint_var = np.sum(g.chol_cov[joints] ** 2, axis=1)
-        angle = np.concatenate([(mean_e + np.pi) % (2 * np.pi) - np.pi, g.mean[joints]])
-        angle_std = np.sqrt(np.concatenate([var_e, joint_var]))
-        xyz = self.model.marker_positions(q, scale=self.layout.scale_of(x))
-        mean_x = np.einsum("k,kmd->md", wm, xyz)
-        var_x = np.einsum("k,kmd->md", wc, (xyz - mean_x) ** 2)
-        if (var_e < -1e-12).any() or (var_x < -1e-18).any():
-            raise InputError("negative unscented variance: use sigma_alpha=1 (the default) so "
-                             "that every covariance weight is positive")
-        return np.degrees(angle), np.degrees(angle_std), mean_x, np.sqrt(np.abs(var_x))
-
     def _write_posterior(self, i, g: Gaussian, uv_used, *, store=None):
-        a = self._arrays if store is None else store
-        n_q = self.model.n_q
-        a["state_mean"][i] = g.mean
-        a["chol_cov"][i] = g.chol_cov
-        a["q"][i] = g.mean[:n_q]
-        a["q_std"][i] = np.sqrt(np.sum(g.chol_cov[:n_q] ** 2, axis=1))
-        ang, ang_std, xyz, xyz_std = self._moments(g)
-        if self.personalisation is not None:       # the animal's uncertainty as well
-            ang_std = np.sqrt(ang_std**2 + self._animal_var[0])
-            xyz_std = np.sqrt(xyz_std**2 + self._animal_var[1])
-        a["joint_angle"][i], a["joint_angle_std"][i] = ang, ang_std
-        a["marker_xyz"][i], a["marker_xyz_std"][i] = xyz, xyz_std
-        proj = self.rig.project(self.model.marker_positions(
-            g.mean[:n_q], scale=self.layout.scale_of(g.mean)))
-        a["reprojection_error"][i] = np.linalg.norm(proj - uv_used, axis=-1)
+        """The estimates of ``g`` at frame position ``i`` (:func:`~batbench.tracker.posterior.
+        write_posterior`), into the track's store or ``store``."""
+        write_posterior(self._arrays if store is None else store, i, g, uv_used,
+                        model=self.model, layout=self.layout, scheme=self.scheme, rig=self.rig,
+                        animal_var=None if self.personalisation is None else self._animal_var)
 
     def _record(self, k):
         """What the smoother needs of the prediction from frame position ``k``: made from the
