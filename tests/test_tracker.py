@@ -455,6 +455,7 @@ def test_the_tracker_does_its_linear_algebra_on_the_configured_blas_threads(sequ
     the smoother and the skin drift were also outside the limit)."""
     from threadpoolctl import threadpool_info, threadpool_limits
 
+    import batbench.tracker.dynamics as dynamics
     import batbench.tracker.skin as skin
     import batbench.tracker.tracker as tracker_module
 
@@ -467,8 +468,7 @@ def test_the_tracker_does_its_linear_algebra_on_the_configured_blas_threads(sequ
             return function(*args, **kwargs)
         return wrapped
 
-    monkeypatch.setattr(tracker_module, "chol_process_noise",
-                        recording(tracker_module.chol_process_noise))
+    monkeypatch.setattr(dynamics, "chol_process_noise", recording(dynamics.chol_process_noise))
     monkeypatch.setattr(skin, "estimate_skin_drift", recording(skin.estimate_skin_drift))
     monkeypatch.setattr(tracker_module, "ukf_predict", recording(tracker_module.ukf_predict))
     with threadpool_limits(limits=2, user_api="blas"):

@@ -11,16 +11,17 @@ of ``2 n_state + 1`` (:func:`batbench.filtering.update`, ``n_measured_states``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import expm
 
 from batbench.errors import FactorizationError, InputError
-from batbench.filtering import Gaussian
+from batbench.filtering import Gaussian, LinearTransition
 
 __all__ = ["StateLayout", "transition_matrix", "chol_process_noise", "PoseConstraint",
            "estimate_process_noise", "estimate_noise_correlation", "estimate_pose_prior",
-           "reversion_frequency"]
+           "reversion_frequency", "FilterDynamics", "filter_dynamics"]
 
 
 @dataclass(frozen=True)
@@ -479,3 +480,64 @@ def forget_rates(gaussian: Gaussian, layout: StateLayout, rate_std) -> Gaussian:
     idx = np.arange(v.start, v.stop)
     cov[idx, idx] += add
     return Gaussian.from_covariance(gaussian.mean, cov)
+
+
+class FilterDynamics(NamedTuple):
+    """The motion model of a tracker (:func:`filter_dynamics`).
+
+    Attributes
+    ----------
+    transition : LinearTransition
+        ``x_{k+1} = F x_k (+ offset)`` for one frame (eq. 7; the offset is the reversion
+        towards the typical posture, None without it).
+    chol_process_noise : (n_state, n_state) ndarray
+        Lower Cholesky factor of the process noise of one frame step.
+    joint_prior : tuple of ndarray
+        ``(mean (n_joint,), std (n_joint,))`` rad: the pose prior of the joints (the neutral
+        pose and ``joint_prior_std`` where the prior is silent), for the initial fit.
+    initial_rate_std : (n_q,) ndarray
+        Standard deviation of the rates at the start (per second).
+    """
+
+    transition: LinearTransition
+    chol_process_noise: np.ndarray
+    joint_prior: tuple
+    initial_rate_std: np.ndarray
+
+
+def filter_dynamics(model, layout: StateLayout, config, dt: float) -> FilterDynamics:
+    """Transition (eq. 7, mean-reverting where the pose prior says) and process noise.
+
+    Parameters
+    ----------
+    model : ArticulatedModel
+    layout : StateLayout
+    config : TrackerConfig
+        With ``pose_prior`` and ``process_noise`` set (``Tracker`` fills the model's).
+    dt : float
+        Seconds per frame.
+    """
+    lay, names = layout, model.dof_names
+    sig = np.array([config.process_noise.for_dof(n) for n in names])
+    mean, std, rate_std = np.zeros(lay.n_q), np.full(lay.n_q, np.nan), np.full(lay.n_q, np.nan)
+    pos, quat, joints = model.position_slice, model.quaternion_slice, model.joint_slice
+    mean[joints], std[joints], rate_std[joints] = config.pose_prior.arrays(model.joint_names)
+    has_prior = np.isfinite(std)
+    mean = np.where(has_prior, mean, 0.0)        # the neutral pose where the prior is silent
+    joint_prior = (mean[joints], np.where(has_prior, std, config.joint_prior_std)[joints])
+    reversion = None
+    if config.revert_to_prior and lay.order == 1 and has_prior.any():
+        reversion = np.where(has_prior, reversion_frequency(sig, np.where(has_prior, std, 1)),
+                             0.0)
+    F = transition_matrix(lay, dt, reversion=reversion)
+    offset = None
+    if reversion is not None:            # the pull towards the typical posture, (I - F) m
+        m = np.zeros(lay.n_state)
+        m[lay.q] = mean
+        offset = m - F @ m
+    chol_q = chol_process_noise(lay, dt, sig, config.process_noise.scale, reversion=reversion,
+                                correlation=config.process_noise.correlation_matrix(names))
+    v_std = np.empty(lay.n_q)
+    v_std[pos], v_std[quat], v_std[joints] = config.initial_velocity_std
+    return FilterDynamics(LinearTransition(F, offset), chol_q, joint_prior,
+                          np.where(has_prior, rate_std, v_std))

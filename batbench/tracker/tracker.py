@@ -37,14 +37,7 @@ from batbench.tracker import validate
 from batbench.tracker.config import PosePrior, ProcessNoise, TrackerConfig
 from batbench.tracker.context import frame_context
 from batbench.tracker.corrections import Correction, Corrections, write_clicks
-from batbench.tracker.dynamics import (
-    PoseConstraint,
-    StateLayout,
-    chol_process_noise,
-    forget_rates,
-    reversion_frequency,
-    transition_matrix,
-)
+from batbench.tracker.dynamics import PoseConstraint, StateLayout, filter_dynamics, forget_rates
 from batbench.tracker.initialize import InitializationError, fit_initial_pose
 from batbench.tracker.measurement import (
     MarkerEvidence,
@@ -295,35 +288,10 @@ class Tracker:
 
     # ------------------------------------------------------------------ set-up
     def _set_dynamics(self):
-        """Transition (eq. 7, mean-reverting where the pose prior says) and process noise."""
-        lay, names = self.layout, self.model.dof_names
-        sig = np.array([self.config.process_noise.for_dof(n) for n in names])
-        mean, std, rate_std = np.zeros(lay.n_q), np.full(lay.n_q, np.nan), np.full(lay.n_q, np.nan)
-        pos, quat, joints = (self.model.position_slice, self.model.quaternion_slice,
-                             self.model.joint_slice)
-        mean[joints], std[joints], rate_std[joints] = self.config.pose_prior.arrays(
-            self.model.joint_names)
-        has_prior = np.isfinite(std)
-        mean = np.where(has_prior, mean, 0.0)        # the neutral pose where the prior is silent
-        self._joint_prior = (mean[joints],
-                             np.where(has_prior, std, self.config.joint_prior_std)[joints])
-        reversion = None
-        if self.config.revert_to_prior and lay.order == 1 and has_prior.any():
-            reversion = np.where(has_prior, reversion_frequency(sig, np.where(has_prior, std, 1)),
-                                 0.0)
-        F = transition_matrix(lay, self.dt, reversion=reversion)
-        offset = None
-        if reversion is not None:            # the pull towards the typical posture, (I - F) m
-            m = np.zeros(lay.n_state)
-            m[lay.q] = mean
-            offset = m - F @ m
-        self._F = LinearTransition(F, offset)
-        self._chol_q = chol_process_noise(
-            lay, self.dt, sig, self.config.process_noise.scale, reversion=reversion,
-            correlation=self.config.process_noise.correlation_matrix(names))
-        v_std = np.empty(lay.n_q)
-        v_std[pos], v_std[quat], v_std[joints] = self.config.initial_velocity_std
-        self._initial_rate_std = np.where(has_prior, rate_std, v_std)
+        """Transition (eq. 7, mean-reverting where the pose prior says) and process noise
+        (:func:`~batbench.tracker.dynamics.filter_dynamics`)."""
+        self._F, self._chol_q, self._joint_prior, self._initial_rate_std = filter_dynamics(
+            self.model, self.layout, self.config, self.dt)
 
     def _allocate(self):
         frames = self._obs[0]
