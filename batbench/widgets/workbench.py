@@ -1358,27 +1358,32 @@ _CANVAS = None
 
 
 def _canvas_class():
-    """ipympl's canvas, sending its pictures as PNG compressed at zlib level 1.
+    """ipympl's canvas, sending its pictures as PNGs encoded by OpenCV at zlib level 1 with
+    no row filter.
 
     Every redraw is sent as a PNG of the whole canvas (changed pixels only, the rest
-    transparent black); matplotlib encodes it at PIL's default level 6, 4-5 ms for a camera
-    view, as long as drawing it. Level 1 takes half that for a somewhat larger PNG, which
-    goes to a browser on the same machine or network. The pixels are the same: PNG is
+    transparent black); matplotlib encodes it with PIL at level 6, 4-5 ms for a camera view,
+    as long as drawing it. PIL at level 1 takes half that; most of the rest is PIL's adaptive
+    row filtering (each row tried with the five PNG filters). OpenCV's encoder with one fixed
+    filter ("none") and level 1 takes 1.2 ms a camera view, 7 ms for the workbench's six
+    canvases against PIL's 18 ms at level 1 (measured after a step on the sample), and the
+    PNGs are as small (55 kB for the six): the views are mostly flat image regions and thin
+    overlays, which the filters do not help zlib with. The pixels are the same: PNG is
     lossless (a test decodes what is sent).
     """
     global _CANVAS
     if _CANVAS is not None:
         return _CANVAS
-    from io import BytesIO
-
+    import cv2
     from ipympl.backend_nbagg import Canvas
-    from PIL import Image
 
     class _Canvas(Canvas):
-        png_compress_level = 1
+        png_params = (cv2.IMWRITE_PNG_COMPRESSION, 1,
+                      cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE)
 
         def get_diff_image(self):
-            # matplotlib's FigureCanvasWebAggCore.get_diff_image (3.8-3.11) with the level set
+            # matplotlib's FigureCanvasWebAggCore.get_diff_image (3.8-3.11), its encoder
+            # replaced
             if not self._png_is_old:
                 return None
             pixels = np.asarray(self.get_renderer().buffer_rgba())
@@ -1394,10 +1399,12 @@ def _canvas_class():
             self._force_full = False
             self._png_is_old = False
             data = output.view(dtype=np.uint8).reshape((*output.shape, 4))
-            with BytesIO() as png:
-                Image.fromarray(data).save(png, format="png",
-                                           compress_level=self.png_compress_level)
-                return png.getvalue()
+            # OpenCV writes BGRA as an RGBA PNG
+            ok, png = cv2.imencode(".png", cv2.cvtColor(data, cv2.COLOR_RGBA2BGRA),
+                                   list(self.png_params))
+            if not ok:
+                raise RuntimeError("OpenCV could not encode the canvas as PNG")
+            return png.tobytes()
 
     _CANVAS = _Canvas
     return _CANVAS
