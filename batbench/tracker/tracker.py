@@ -15,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 import xarray as xr
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 from tqdm.auto import tqdm
 
 from batbench import schema
@@ -64,6 +64,18 @@ class TrackerStateError(InputError):
 #: 2D points that are data (a points file, a simulation), as opposed to a user's clicks: the
 #: noise estimated from the recording applies to them
 _DATA_SOURCES = (Source.IMPORTED, Source.SIMULATED)
+
+
+@functools.lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    """The process's thread pools, found once.
+
+    ``threadpoolctl.threadpool_limits`` looks for them again at every call (it reads
+    ``/proc/self/maps``: 2 ms, 7-9 ms in a notebook kernel with the widgets' libraries
+    loaded), which a workbench step, click or correction paid each time. Made at the first
+    tracker call, when numpy's and scipy's BLAS are loaded (the ones the tracker uses).
+    """
+    return ThreadpoolController()
 
 
 def _on_blas_threads(method):
@@ -921,7 +933,7 @@ class Tracker:
 
     @contextlib.contextmanager
     def _blas_limits(self):
-        # entering threadpoolctl costs ~1.7 ms: once per run(), not again for every step()
+        # entered once per public call (a nested one inside goes straight through)
         if not self.config.blas_threads or self._blas_depth:
             self._blas_depth += 1
             try:
@@ -931,7 +943,7 @@ class Tracker:
             return
         self._blas_depth += 1
         try:
-            with threadpool_limits(limits=self.config.blas_threads, user_api="blas"):
+            with _blas_controller().limit(limits=self.config.blas_threads, user_api="blas"):
                 yield
         finally:
             self._blas_depth -= 1
