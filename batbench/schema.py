@@ -99,6 +99,8 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
     "log_likelihood": ((FRAME,), "1", "log-likelihood of the measurements of the frame"),
     "diverged": ((FRAME,), "1", "innovation failed the consistency gate (1) or not (0)"),
     "n_rejected": ((FRAME,), "1", "measurements rejected by the outlier gate"),
+    "noise_scale": ((FRAME,), "1", "factor on the data's 2D sigmas that holds the NIS per "
+                                   "measurement near 1 (TrackerConfig.noise_level_frames)"),
     "n_limited": ((FRAME,), "1", "pose entries clipped to the joint limits"),
     "update_iterations": ((FRAME,), "1", "linearisations of an iterated update (0: one "
                                          "unscented update)"),
@@ -161,6 +163,7 @@ TRACK_FRAME_VARIABLES: dict[str, np.dtype] = {
     "log_likelihood": np.dtype(float), "diverged": np.dtype(np.int8),
     "n_rejected": np.dtype(np.int32), "n_limited": np.dtype(np.int32),
     "update_iterations": np.dtype(np.int32), "restarted": np.dtype(np.int8),
+    "noise_scale": np.dtype(float),
 }
 
 

@@ -277,6 +277,15 @@ class TrackerConfig:
     noise_from_data : bool
         With personalisation, imported observations take each camera's 2D noise estimated
         from the recording (the bundle adjustment's residuals) instead of their own sigma.
+    noise_level_frames : int
+        Where the noise is learnt from the data (``noise_from_data`` on a personalised or
+        ``--animal`` track), the data's 2D sigmas are also scaled, frame by frame, by a level
+        that follows the innovations: ``log level² += clip(log(NIS / n), -1, 1) / N`` after
+        every update, never below 1 (the calibrated noise) nor above 100 (sigma x 10), so that
+        over about ``N`` frames the NIS per measurement is held near 1. A real animal's model
+        error (skin sliding, a calibration's error) changes over the flight and the wingbeat,
+        where one calibrated level leaves stretches of frames failing the gate and good points
+        rejected as outliers. Recorded in ``noise_scale``; 0 turns it off.
     allow_unobserved : bool
         Let the prior decide joints the initial clicks do not determine instead of raising.
     prior : MotionPrior or path, optional
@@ -309,6 +318,7 @@ class TrackerConfig:
     min_markers_init: int = 20
     allow_unobserved: bool = False
     noise_from_data: bool = True
+    noise_level_frames: int = 30
     restart_after: int = 3
     track_before_start: bool = True
     prior: object = None
@@ -334,6 +344,9 @@ class TrackerConfig:
         for name in ("marker_sigma_px", "click_sigma_px", "correction_sigma_px"):
             if not getattr(self, name) > 0:
                 raise InputError(f"TrackerConfig.{name} must be positive pixels")
+        if not (isinstance(self.noise_level_frames, int) and self.noise_level_frames >= 0):
+            raise InputError(f"TrackerConfig.noise_level_frames must be a whole number of "
+                             f"frames >= 0 (0: off), got {self.noise_level_frames!r}")
 
     def to_toml(self) -> str:
         """The configuration as TOML text (stored in the track file's ``config`` attribute)."""

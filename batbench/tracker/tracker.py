@@ -184,9 +184,12 @@ class Tracker:
         self._title = title or "batbench track"
         self.evidence = evidence if evidence is not None else evidence_for_mode(mode)
         self._begin(Corrections())
+        self._noise_follows = False
         if self.config.noise_from_data and (personalise or animal is not None):
-            # learning the animal from the recording (or given it): learn the noise as well
+            # learning the animal from the recording (or given it): learn the noise as well,
+            # its level over the flight, then how it changes (calibrated without following)
             self.calibrate_noise()
+            self._noise_follows = self.config.noise_level_frames > 0
 
     #: what a tracker is made of besides its frames and its track (set in ``__init__``): the
     #: animal, the cameras, the dynamics, the noise and the evidence. :meth:`_sharing` gives
@@ -194,7 +197,7 @@ class Tracker:
     #: ``__init__`` agree)
     _PARTS = ("model", "config", "sequence", "personalisation", "_skin_var", "rig", "fps", "dt",
               "layout", "scheme", "_joint_prior", "_F", "_chol_q", "_initial_rate_std",
-              "_available", "_h", "_constraint", "_title", "evidence")
+              "_available", "_h", "_constraint", "_title", "evidence", "_noise_follows")
 
     def _begin(self, corrections):
         """Start the track empty (stage "new") with ``corrections``: every field of the
@@ -650,6 +653,8 @@ class Tracker:
         i = self._index + 1
         uv, sigma, source = self.evidence.measure(frame_context(self, i))
         uv, sigma, source = uv.copy(), np.fmax(sigma, self.config.marker_sigma_px), source.copy()
+        scale = self._arrays["noise_scale"][i] = self._noise_scale(i)
+        sigma = sigma * scale            # the data's points; corrections come with their own
         visible = self._arrays["visible"][i].astype(bool)
         if self.config.occlusion == "drop":
             uv[~visible] = np.nan
@@ -662,6 +667,20 @@ class Tracker:
         self._pending = (uv, np.where(present, sigma, np.nan), source)
         self._stage = "measured"
         return uv
+
+    def _noise_scale(self, i) -> float:
+        """The factor on the data's 2D sigmas at frame position ``i`` (see
+        ``TrackerConfig.noise_level_frames``): from the previous frame's factor and NIS."""
+        a = self._arrays
+        if not self._noise_follows or i - 1 < self._init_index:
+            return 1.0
+        before = a["noise_scale"][i - 1]
+        level = 1.0 if not np.isfinite(before) else float(before) ** 2
+        n, nis = a["n_measurements"][i - 1], a["nis"][i - 1]
+        if n > 0 and np.isfinite(nis) and nis > 0:
+            step = np.clip(np.log(nis / n), -1.0, 1.0) / self.config.noise_level_frames
+            level = float(np.clip(level * np.exp(step), 1.0, 100.0))
+        return float(np.sqrt(level))
 
     @_on_blas_threads
     def update(self):
