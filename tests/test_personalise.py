@@ -90,3 +90,30 @@ def test_too_few_frames_is_a_named_error(mismatched):
     with pytest.raises(PersonalisationError, match="needs 10 frames.*has 5"):
         personalise(MODEL, seq.rig, uv[:5], np.ones(uv[:5].shape[:3]), joint_prior_mean=mean,
                     joint_prior_std=std)
+
+
+def test_offset_jacobian_columns_equal_finite_differences():
+    """The bundle adjustment's exact offset columns (a marker is affine in its own offset)
+    against forward differences of its residuals, with views missing and a size off 1."""
+    from batbench.tracker.personalise import _Problem
+
+    seq = batbench.io.open_sequence(SAMPLE)
+    rng = np.random.default_rng(1)
+    animal = MODEL.personalised(marker_offsets=rng.normal(0, 0.002, (MODEL.n_marker, 3)))
+    q = seq.truth.q.values[:4]
+    uv = seq.rig.project(animal.marker_positions(q)) + rng.normal(0, 0.5, (4, 4, 32, 2))
+    uv[rng.random(uv.shape[:3]) < 0.2] = np.nan
+    free = np.flatnonzero(rng.random(MODEL.n_marker) < 0.7)        # a recording lacks some
+    prob = _Problem(animal, seq.rig, uv, np.full(uv.shape[:3], 0.8), q, 1.03, free)
+    P = np.concatenate([q[:, :3], np.zeros((4, 3)), q[:, 7:]], 1)
+    g = rng.normal(0, 0.01, 1 + len(MODEL.segments) + 3 * free.size)
+    r0 = prob.whitened(P, g)
+    _, Jg = prob.jacobians(P, g, r0)
+    step = 1e-6
+    probes = np.repeat(g[None], g.size, 0) + step * np.eye(g.size)
+    fd = ((prob.whitened(np.broadcast_to(P, (g.size, *P.shape)), probes) - r0).reshape(
+        g.size, 4, -1) / step).transpose(1, 2, 0)
+    n_fd = 1 + len(MODEL.segments)
+    scale = np.abs(fd[..., n_fd:]).max()
+    assert np.abs(Jg[..., n_fd:] - fd[..., n_fd:]).max() < 1e-5 * scale
+    np.testing.assert_array_equal(Jg[..., :n_fd], fd[..., :n_fd])
