@@ -5,6 +5,12 @@ stepwise API (``initialize``, ``predict``, ``measure``, ``correct``, ``update``,
 ``rewind``, ``smooth``, ``save``) is DESIGN.md's. In marker mode ``measure()`` takes the frame's
 2D observations (imported from DLTdv, clicked, or simulated); the image mode adds optical flow
 and corner refinement on top of the same object.
+
+This module holds the filter cycle, the run loop and its re-initialisation policy; the parts
+it assembles live beside it: ``observations`` (input arrays), ``dynamics.filter_dynamics``
+(motion model), ``measurement`` (h(x), gating, noise), ``posterior`` (what a frame records),
+``corrections`` and ``edits`` (a user's corrections with undo, clicks), ``calls`` (stepwise
+order, BLAS threads), ``record`` (storage), ``context`` (the evidence protocol).
 """
 
 from __future__ import annotations
@@ -15,7 +21,6 @@ from dataclasses import replace
 
 import numpy as np
 import xarray as xr
-from threadpoolctl import ThreadpoolController
 from tqdm.auto import tqdm
 
 from batbench import schema
@@ -34,10 +39,12 @@ from batbench.filtering import predict as ukf_predict
 from batbench.model import load as load_model
 from batbench.schema import Source
 from batbench.tracker import validate
+from batbench.tracker.calls import TrackerStateError, blas_controller, on_blas_threads
 from batbench.tracker.config import PosePrior, ProcessNoise, TrackerConfig
 from batbench.tracker.context import frame_context
-from batbench.tracker.corrections import Correction, Corrections, write_clicks
+from batbench.tracker.corrections import Corrections
 from batbench.tracker.dynamics import PoseConstraint, StateLayout, filter_dynamics, forget_rates
+from batbench.tracker.edits import UserEdits
 from batbench.tracker.initialize import InitializationError, fit_initial_pose
 from batbench.tracker.measurement import (
     MarkerEvidence,
@@ -57,42 +64,12 @@ from batbench.visibility import marker_visibility
 __all__ = ["Tracker", "TrackerStateError", "MarkerEvidence"]
 
 
-class TrackerStateError(InputError):
-    """A stepwise call made out of order (e.g. ``update()`` before ``predict()``)."""
-
-
 #: 2D points that are data (a points file, a simulation), as opposed to a user's clicks: the
 #: noise estimated from the recording applies to them
 _DATA_SOURCES = (Source.IMPORTED, Source.SIMULATED)
 
 
-@functools.lru_cache(maxsize=1)
-def _blas_controller() -> ThreadpoolController:
-    """The process's thread pools, found once.
-
-    ``threadpoolctl.threadpool_limits`` looks for them again at every call (it reads
-    ``/proc/self/maps``: 2 ms, 7-9 ms in a notebook kernel with the widgets' libraries
-    loaded), which a workbench step, click or correction paid each time. Made at the first
-    tracker call, when numpy's and scipy's BLAS are loaded (the ones the tracker uses).
-    """
-    return ThreadpoolController()
-
-
-def _on_blas_threads(method):
-    """Run a public Tracker method on ``config.blas_threads`` BLAS threads.
-
-    With more threads LAPACK rounds otherwise, so a track made in a process whose BLAS is
-    threaded would differ (by 1e-14) from a batch worker's, which has one thread; a nested call
-    (``step`` calling ``predict``) enters threadpoolctl only once.
-    """
-    @functools.wraps(method)
-    def on_blas_threads(self, *args, **kwargs):
-        with self._blas_limits():
-            return method(self, *args, **kwargs)
-    return on_blas_threads
-
-
-class Tracker:
+class Tracker(UserEdits):
     """Track an articulated animal through a multi-camera sequence.
 
     Parameters
@@ -588,7 +565,7 @@ class Tracker:
             raise TrackerStateError(f"this call needs the tracker to be {' or '.join(stages)}; "
                                     f"it is {self._stage} (order: {order})")
 
-    @_on_blas_threads
+    @on_blas_threads
     def predict(self):
         """SR-UKF time update to the next frame; predicted markers and their covariance.
 
@@ -636,7 +613,7 @@ class Tracker:
         """Unscented mean ``(C, M, 2)`` and covariance ``(C, M, 2, 2)`` of the markers (px)."""
         return marker_moments(self.scheme, prior, self._h, self.layout.n_measured)
 
-    @_on_blas_threads
+    @on_blas_threads
     def measure(self):
         """Collect the measurements of the predicted frame (marker mode: its observations).
 
@@ -682,7 +659,7 @@ class Tracker:
             level = float(np.clip(level * np.exp(step), 1.0, 100.0))
         return float(np.sqrt(level))
 
-    @_on_blas_threads
+    @on_blas_threads
     def update(self):
         """SR-UKF measurement update with the quaternion projection; writes the frame.
 
@@ -853,7 +830,7 @@ class Tracker:
             + f"; the track starts at frame {int(self._obs[0][first])}")
         return True
 
-    @_on_blas_threads
+    @on_blas_threads
     def calibrate_noise(self, n_frames=80, *, iterations=3):
         """Scale the data's 2D noise until the filter's NIS per measurement is 1.
 
@@ -911,7 +888,7 @@ class Tracker:
                                  f"{self.model.marker_names[int(np.argmax(self._skin_var))]})")
         return total
 
-    @_on_blas_threads
+    @on_blas_threads
     def follow_skin(self, ds=None) -> xr.Dataset:
         """The track with each marker's skin drift added to its 3D (:mod:`batbench.tracker.skin`).
 
@@ -962,69 +939,13 @@ class Tracker:
             return
         self._blas_depth += 1
         try:
-            with _blas_controller().limit(limits=self.config.blas_threads, user_api="blas"):
+            with blas_controller().limit(limits=self.config.blas_threads, user_api="blas"):
                 yield
         finally:
             self._blas_depth -= 1
 
-    # ------------------------------------------------------------------ corrections, rewind
-    @_on_blas_threads
-    def correct(self, camera, marker, uv, sigma=None, *, snap=True, frame=None):
-        """A user's correction of one marker in one camera at the current frame (§3.6).
-
-        The correction is recorded (and saved with the track), replaces that marker's
-        measurement, and the frame's update is re-run from its prediction. In marker mode
-        without images there is nothing to snap to: ``snap`` is recorded as not applied.
-
-        Parameters
-        ----------
-        camera : str or int
-        marker : str or int
-        uv : (2,) array_like
-            OpenCV pixels.
-        sigma : float, optional
-            Pixels; default ``config.correction_sigma_px``.
-        snap : bool
-            Move the click to the nearest image corner (image mode only).
-        frame : int, optional
-            Frame number to correct instead of the current one: see :meth:`correct_at`.
-        """
-        if frame is not None:
-            return self.correct_at(frame, camera, marker, uv, sigma, snap=snap)
-        if self._stage == "new":
-            raise TrackerStateError("initialize() before correcting")
-        c, m, uv, sigma = self._checked_correction(camera, marker, uv, sigma)
-        uv, snapped = self._snap(int(c), uv, snap)
-        target = self._index + 1 if self._stage in ("predicted", "measured") else self._index
-        self._corrections.add(Correction(target, int(c), int(m), tuple(uv), sigma, snapped))
-        if target == self._init_index and self._stage == "updated":
-            index, clicks, sig = self._init_clicks
-            return self.initialize(frame=int(self._obs[0][index]), clicks=clicks, sigma=sig)
-        if self._stage == "updated":               # redo the frame from its prediction
-            self._index = target - 1
-            self._stage = "predicted"
-        self.measure()
-        return self.update()
-
-    def _checked_correction(self, camera, marker, uv, sigma):
-        """Camera and marker indices, the point and its sigma of a correction, validated."""
-        return validate.check_correction(self.rig, self.model.marker_names, camera, marker, uv,
-                                         sigma, default_sigma=self.config.correction_sigma_px)
-
-    def _snap(self, camera, uv, snap):
-        if not snap:
-            return uv, False
-        target = self._index + 1 if self._stage in ("predicted", "measured") else self._index
-        return self.evidence.snap(frame_context(self, target), camera, uv)
-
-    def _marker_index(self, name):
-        try:
-            return self.model.marker_names.index(name)
-        except ValueError:
-            raise InputError(f"unknown marker {name!r}; markers are "
-                             f"{', '.join(self.model.marker_names)}") from None
-
-    @_on_blas_threads
+    # ------------------------------------------------------------------ rewind
+    @on_blas_threads
     def rewind(self, frame):
         """Go back to the posterior of an earlier tracked frame; later frames become NaN.
 
@@ -1210,43 +1131,6 @@ class Tracker:
             self.step()
             yield self.frame
 
-    @_on_blas_threads
-    def correct_at(self, frame, camera, marker, uv, sigma=None, *, snap=True):
-        """A correction of any frame: the current, an earlier tracked one, or a later one.
-
-        An earlier frame is re-run from the posterior before it (:meth:`rewind`): the tracker
-        then stands at ``frame`` and the later frames are NaN until tracked again (the
-        correction stays). A later frame, not tracked yet, only records the correction: it is
-        used when tracking gets there. A correction at the initial frame re-fits the clicks.
-
-        Returns
-        -------
-        UpdateResult, InitialFit or None
-            As :meth:`correct`; None for a frame not tracked yet.
-        """
-        if self._stage == "new":
-            raise TrackerStateError("initialize() before correcting")
-        i = self._frame_index(frame)
-        current = self._index + 1 if self._stage in ("predicted", "measured") else self._index
-        if i == current:
-            return self.correct(camera, marker, uv, sigma, snap=snap)
-        if i > current:
-            c, m, uv, sigma = self._checked_correction(camera, marker, uv, sigma)
-            uv, snapped = (self.evidence.snap(frame_context(self, i), int(c), uv) if snap
-                           else (uv, False))
-            self._corrections.add(Correction(i, int(c), int(m), tuple(uv), sigma, snapped))
-            return None
-        if i == self._init_index:
-            self.rewind(frame)
-            return self.correct(camera, marker, uv, sigma, snap=snap)
-        if i < self._init_index:
-            raise TrackerStateError(f"frame {frame} is before the initial frame "
-                                    f"{self._obs[0][self._init_index]}")
-        self.rewind(int(self._obs[0][i - 1]))
-        with self._blas_limits():
-            self.predict()
-            return self.correct(camera, marker, uv, sigma, snap=snap)
-
     @property
     def stage(self) -> str:
         """Where the stepwise cycle stands: "new", "predicted", "measured" or "updated"."""
@@ -1275,7 +1159,7 @@ class Tracker:
         ``config.enforce_limits``."""
         return self._constraint
 
-    @_on_blas_threads
+    @on_blas_threads
     def prediction_record(self, frame) -> PredictionRecord:
         """What the smoother needs of the prediction from ``frame`` to the next: made again from
         the frame's posterior, equal bit for bit to the forward pass's prediction.
@@ -1288,68 +1172,6 @@ class Tracker:
             ``frame`` has not been tracked.
         """
         return self._record(self._frame_index(frame))
-
-    @property
-    def corrections(self) -> tuple:
-        """The corrections made so far, oldest first: frame number, camera, marker, uv, sigma,
-        snapped (as saved in the track's ``correction_*`` variables)."""
-        return self._corrections.describe(self._obs[0], self.rig.names,
-                                          self.model.marker_names)
-
-    @_on_blas_threads
-    def undo(self):
-        """Take back the latest correction and re-run its frame without it.
-
-        Returns
-        -------
-        tuple
-            The correction removed (as in :attr:`corrections`).
-
-        Raises
-        ------
-        TrackerStateError
-            When there is no correction to undo.
-        """
-        if not self._corrections:
-            raise TrackerStateError("there is no correction to undo")
-        removed = self.corrections[-1]
-        c = self._corrections.pop()
-        current = self._index + 1 if self._stage in ("predicted", "measured") else self._index
-        with self._blas_limits():
-            if c.frame == self._init_index:
-                # the fit's clicks hold the corrections of that frame: start again from the
-                # clicks as given to initialize(); the remaining corrections apply on top
-                index, clicks, sig = self._given_clicks
-                self.initialize(frame=int(self._obs[0][index]), clicks=clicks.copy(),
-                                sigma=sig.copy())
-            elif c.frame <= current and self._has_posterior(c.frame):
-                self.rewind(int(self._obs[0][c.frame - 1]))
-                self.step()
-        return removed
-
-    def record_clicks(self, frame, uv, sigma) -> None:
-        """Keep the clicks entered so far (before or after the fit) in :attr:`ds`.
-
-        They are written as ``click_uv(camera, marker, uv_axis)`` and ``click_sigma(camera,
-        marker)`` with the attribute ``click_frame`` (the observations file's names), so they
-        are saved with the track. Nothing is fitted: :meth:`initialize` does that.
-
-        Parameters
-        ----------
-        frame : int
-            Frame number clicked.
-        uv : (n_camera, n_marker, 2) array_like
-            OpenCV pixels in model marker order, NaN = not clicked.
-        sigma : (n_camera, n_marker) array_like
-            Pixels.
-        """
-        C, M = len(self.rig), self.model.n_marker
-        uv = np.asarray(uv, dtype=float)
-        sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (C, M))
-        if uv.shape != (C, M, 2):
-            raise InputError(f"clicks must be (n_camera={C}, n_marker={M}, 2); got {uv.shape}")
-        self._frame_index(frame)
-        write_clicks(self._ds, frame, uv, sigma)
 
     def close(self) -> None:
         """Stop the evidence's image reader thread (it restarts on demand)."""

@@ -1,0 +1,45 @@
+"""How a Tracker's public calls run: in the stepwise order, on the configured BLAS threads.
+
+:class:`TrackerStateError` is the error of a call out of order; :func:`on_blas_threads`
+scopes a public method with ``config.blas_threads`` BLAS threads (once, when nested).
+"""
+
+from __future__ import annotations
+
+import functools
+
+from threadpoolctl import ThreadpoolController
+
+from batbench.errors import InputError
+
+__all__ = ["TrackerStateError", "on_blas_threads"]
+
+
+class TrackerStateError(InputError):
+    """A stepwise call made out of order (e.g. ``update()`` before ``predict()``)."""
+
+
+@functools.lru_cache(maxsize=1)
+def blas_controller() -> ThreadpoolController:
+    """The process's thread pools, found once.
+
+    ``threadpoolctl.threadpool_limits`` looks for them again at every call (it reads
+    ``/proc/self/maps``: 2 ms, 7-9 ms in a notebook kernel with the widgets' libraries
+    loaded), which a workbench step, click or correction paid each time. Made at the first
+    tracker call, when numpy's and scipy's BLAS are loaded (the ones the tracker uses).
+    """
+    return ThreadpoolController()
+
+
+def on_blas_threads(method):
+    """Run a public Tracker method on ``config.blas_threads`` BLAS threads.
+
+    With more threads LAPACK rounds otherwise, so a track made in a process whose BLAS is
+    threaded would differ (by 1e-14) from a batch worker's, which has one thread; a nested call
+    (``step`` calling ``predict``) enters threadpoolctl only once.
+    """
+    @functools.wraps(method)
+    def on_blas_threads(self, *args, **kwargs):
+        with self._blas_limits():
+            return method(self, *args, **kwargs)
+    return on_blas_threads
