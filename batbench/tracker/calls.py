@@ -24,9 +24,11 @@ def blas_controller() -> ThreadpoolController:
     """The process's thread pools, found once.
 
     ``threadpoolctl.threadpool_limits`` looks for them again at every call (it reads
-    ``/proc/self/maps``: 2 ms, 7-9 ms in a notebook kernel with the widgets' libraries
-    loaded), which a workbench step, click or correction paid each time. Made at the first
-    tracker call, when numpy's and scipy's BLAS are loaded (the ones the tracker uses).
+    ``/proc/self/maps``: 2 ms in a plain process, 3.7 ms in ``benchmarks/workbench_latency.py``'s
+    with the widgets' libraries loaded, against 0.03 ms for this controller's ``limit``), which
+    a workbench step, click or correction paid each time. Made at the first tracker call, when
+    numpy's and scipy's BLAS are loaded (the ones the tracker uses); a library loaded later is
+    not limited.
     """
     return ThreadpoolController()
 
