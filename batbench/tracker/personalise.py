@@ -183,35 +183,24 @@ def personalise(model, rig, uv, sigma, *, joint_prior_mean, joint_prior_std, ava
     # "disagree" means is the recording's own epipolar scatter, not the sigma a points file
     # happens to carry: a real calibration is pixels off (median DLT residuals of 1-4 px)
     floor = _epipolar_sigma(rig, uv[chosen])
-    messages, frames, starts, clean, rms_seen = [], [], [], [], []
+    messages, frames, starts, clean = [], [], [], []
     for f in tqdm(chosen, disable=not progress, desc="personalising: starting poses",
                   unit="frame"):
         s = np.fmax(np.where(np.isfinite(sigma[f]), sigma[f], 1.0), floor)
         u, dropped = drop_inconsistent_clicks(rig, uv[f], s, model.marker_names,
                                               max_epipolar_sigma=max_epipolar_sigma)
-        kwargs = dict(joint_prior_mean=prior_mean, joint_prior_std=prior_std,
-                      allow_unobserved=True, available=available)
-        fit = None
-        if starts:
-            # the flight moves on smoothly: start from the last frame's pose (one 2D fit, not
-            # a rigid 3D fit per posture tried and then a 2D fit: a third of the time). Where
-            # that fits clearly worse than the frames before, it fell into another minimum
-            try:
-                fit = fit_initial_pose(model, rig, u, s, q_guess=starts[-1][0], **kwargs)
-            except InitializationError:
-                fit = None
-            if fit is not None and fit.rms_whitened > 1.5 * np.median(rms_seen):
-                fit = None
-        if fit is None:
-            # the first frame tries six postures; a frame the warm start failed two: the
-            # typical posture and the last frame's
-            postures = [prior_mean, starts[-1][0][model.joint_slice]] if starts else None
-            try:
-                fit = fit_initial_pose(model, rig, u, s, start_postures=postures, **kwargs)
-            except InitializationError as exc:
-                messages.append(f"frame {f}: not used ({exc})")
-                continue
-        rms_seen.append(fit.rms_whitened)
+        # the first frame tries six postures; the next ones two: the typical posture and the
+        # last frame's (the flight moves on smoothly). Not a warm start from the last frame's
+        # pose alone: it carried a leg's mirror solution (hip rotated the other way) from frame
+        # to frame (measured on a mismatched flight, seed 41: hip flexion biased 7 degrees)
+        postures = [prior_mean, starts[-1][0][model.joint_slice]] if starts else None
+        try:
+            fit = fit_initial_pose(model, rig, u, s, joint_prior_mean=prior_mean,
+                                   joint_prior_std=prior_std, allow_unobserved=True,
+                                   available=available, start_postures=postures)
+        except InitializationError as exc:
+            messages.append(f"frame {f}: not used ({exc})")
+            continue
         messages += [f"frame {f}: dropped the view of {d}" for d in dropped]
         frames.append(f)
         starts.append((fit.q, fit.scale))
