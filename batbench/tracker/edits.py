@@ -108,9 +108,8 @@ class UserEdits:
             raise TrackerStateError(f"frame {frame} is before the initial frame "
                                     f"{self._obs[0][self._init_index]}")
         self.rewind(int(self._obs[0][i - 1]))
-        with self._blas_limits():
-            self.predict()
-            return self.correct(camera, marker, uv, sigma, snap=snap)
+        self.predict()
+        return self.correct(camera, marker, uv, sigma, snap=snap)
 
     @property
     def corrections(self) -> tuple:
@@ -138,16 +137,15 @@ class UserEdits:
         removed = self.corrections[-1]
         c = self._corrections.pop()
         current = self._index + 1 if self._stage in ("predicted", "measured") else self._index
-        with self._blas_limits():
-            if c.frame == self._init_index:
-                # the fit's clicks hold the corrections of that frame: start again from the
-                # clicks as given to initialize(); the remaining corrections apply on top
-                index, clicks, sig = self._given_clicks
-                self.initialize(frame=int(self._obs[0][index]), clicks=clicks.copy(),
-                                sigma=sig.copy())
-            elif c.frame <= current and self._has_posterior(c.frame):
-                self.rewind(int(self._obs[0][c.frame - 1]))
-                self.step()
+        if c.frame == self._init_index:
+            # the fit's clicks hold the corrections of that frame: start again from the
+            # clicks as given to initialize(); the remaining corrections apply on top
+            index, clicks, sig = self._given_clicks
+            self.initialize(frame=int(self._obs[0][index]), clicks=clicks.copy(),
+                            sigma=sig.copy())
+        elif c.frame <= current and self._has_posterior(c.frame):
+            self.rewind(int(self._obs[0][c.frame - 1]))
+            self.step()
         return removed
 
     def record_clicks(self, frame, uv, sigma) -> None:

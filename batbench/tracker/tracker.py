@@ -406,6 +406,7 @@ class Tracker(UserEdits):
         return prior
 
     # ------------------------------------------------------------------ initialisation
+    @on_blas_threads
     def initialize(self, frame=None, clicks=None, *, sigma=None, q_guess=None):
         """Fit the model to clicks at a frame and set the initial state (paper §3.2).
 
@@ -427,8 +428,7 @@ class Tracker(UserEdits):
         -------
         InitialFit
         """
-        with self._blas_limits():
-            return self._initialize(frame, clicks, sigma, q_guess)
+        return self._initialize(frame, clicks, sigma, q_guess)
 
     def _initialize(self, frame, clicks, sigma, q_guess):
         uv, sig, index = self._resolve_clicks(frame, clicks, sigma)
@@ -721,12 +721,12 @@ class Tracker(UserEdits):
                 self._restart_attempts.append(i)
         return result
 
+    @on_blas_threads
     def step(self):
         """predict + measure + update of one frame."""
-        with self._blas_limits():
-            self.predict()
-            self.measure()
-            return self.update()
+        self.predict()
+        self.measure()
+        return self.update()
 
     def _finish_cycle(self) -> bool:
         """Before running on: initialise a new tracker, or finish a half-done cycle (measure
