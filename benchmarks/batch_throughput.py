@@ -4,10 +4,20 @@ Eight simulated flights (marker mode, personalised, smoothed: ``batbench track``
 sequence with observations) are tracked three times: serially in this process
 (``track_many(workers=0)``), on a warm 2-worker ``LocalCluster`` (one thread per worker
 process), and on the same cluster with one worker SIGKILLed while it tracks a flight (the nanny
-restarts it, the scheduler re-runs the task). Reported: the wall times and the ratios serial /
-parallel, the peak resident memory of each worker (sampled every 0.5 s), whether every result
-file equals the serial one (values, coordinates, attributes except ``created``), and the load
-average before and after (the machine is shared: ratios measured under load are lower).
+restarts it, the scheduler re-runs the task).
+
+Both sides are warm before their clock starts: this process and each worker first track a
+short flight (:func:`warm_up`). A process's first flight pays its imports (xarray's backends,
+netCDF4, SciPy's optimisers, Dask) and numbagg's JIT compilation, about 5-8 s here; a study of
+dozens of flights pays that once per process, so the throughput a lab sees is the warm one.
+Without this the comparison was unfair to the workers: this process had already imported most
+of it by simulating the flights, the workers had not (their first flights took 3.6-6 s longer
+than the same flights serially, the later ones 0-2.5 s). The worker restarted after the kill
+starts cold, as it would in a study. Reported: the wall times and the ratios serial /
+parallel, the warm-up times, the peak resident memory of each worker (sampled every 0.5 s),
+whether every result file equals the serial one (values, coordinates, attributes except
+``created``), and the load average before and after (the machine is shared: ratios measured
+under load are lower).
 
 Done criterion of issue 14: ratio >= 1.7 on this 2-core machine; results equal the serial ones.
 
@@ -86,6 +96,15 @@ def kill_one_mid_flight(client, killed: dict, after: float = 2.0):
         time.sleep(0.1)
 
 
+def warm_up(sequence, out_dir) -> float:
+    """Track ``sequence`` once in this process (imports, JIT) and return the seconds it took."""
+    t = time.perf_counter()
+    result = track_many([{"name": "warm_up", "sequence": str(sequence)}], out_dir, workers=0,
+                        defaults={"mode": "markers", "smooth": True}, progress=False)
+    assert not result.failed, result.table()
+    return time.perf_counter() - t
+
+
 def main(argv=None):
     from distributed import Client
 
@@ -106,8 +125,11 @@ def main(argv=None):
             simulate(tmp / "seq" / name, SimulationConfig(n_frames=args.frames, seed=500 + k,
                                                           size=(args.size, args.size)),
                      progress=False)
+        simulate(tmp / "warm_up", SimulationConfig(n_frames=10, seed=499,
+                                                    size=(args.size, args.size)), progress=False)
         flights = [{"name": n, "sequence": str(tmp / "seq" / n)} for n in names]
         common = {"mode": "markers", "smooth": True}
+        report["warm_up_s_serial"] = warm_up(tmp / "warm_up", tmp / "warm_serial")
         t, c = time.perf_counter(), cpu_seconds()
         serial = track_many(flights, tmp / "serial", workers=0, defaults=common,
                             progress=False)
@@ -116,8 +138,11 @@ def main(argv=None):
         assert not serial.failed, serial.table()
         t = time.perf_counter()
         with local_cluster(2) as cluster, Client(cluster) as client:
-            client.run(lambda: __import__("batbench.batch") and None)   # warm the imports
             report["cluster_start_s"] = time.perf_counter() - t
+            # each worker its own output folder: client.run runs on all of them at once
+            report["warm_up_s_per_worker"] = sorted(client.run(
+                lambda dask_worker: warm_up(tmp / "warm_up", tmp / "warm" / str(dask_worker.name))
+            ).values())
             sampler = MemorySampler(client)
             sampler.start()
             t, c = time.perf_counter(), workers_cpu_seconds(client)
@@ -169,7 +194,9 @@ def main(argv=None):
           f"CPU s per flight: serial {report['cpu_s_per_flight_serial']:.1f}, 2 workers "
           f"{report['cpu_s_per_flight_parallel']:.1f}; cores used: serial "
           f"{report['serial_cores_used']:.2f}, 2 workers {report['parallel_cores_used']:.2f}; "
-          f"cluster start {report['cluster_start_s']:.1f} s; peak worker RSS "
+          f"cluster start {report['cluster_start_s']:.1f} s; warm-up (10 frames) serial "
+          f"{report['warm_up_s_serial']:.1f} s, workers "
+          f"{', '.join(f'{s:.1f}' for s in report['warm_up_s_per_worker'])} s; peak worker RSS "
           f"{', '.join(f'{m:.0f}' for m in report['peak_rss_mb_per_worker'])} MB; load "
           f"{report['load_before'][0]:.1f} -> {report['load_after'][0]:.1f} (OPENBLAS_NUM_THREADS"
           f"={report['openblas_num_threads'] or 'unset'})")
