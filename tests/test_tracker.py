@@ -27,6 +27,7 @@ from batbench.tracker import (
     estimate_process_noise,
 )
 from batbench.tracker.baseline import triangulation_baseline
+from batbench.tracker.before_start import time_reversed
 from batbench.tracker.dynamics import PoseConstraint, chol_process_noise, transition_matrix
 
 WING_AND_LEG = slice(3, None)     # angle axis: body roll/pitch/yaw first, then the joints
@@ -437,12 +438,12 @@ def test_time_reversal_negates_rates_only(sequence):
     tracker = Tracker(sequence)
     tracker.initialize()
     g = tracker._posterior(tracker._init_index)
-    back = tracker._time_reversed(g)
+    back = time_reversed(tracker.layout, g)
     lay = tracker.layout
     np.testing.assert_array_equal(back.mean[lay.velocity], -g.mean[lay.velocity])
     np.testing.assert_array_equal(back.mean[lay.q], g.mean[lay.q])
     assert (np.diag(back.chol_cov) >= 0).all()
-    np.testing.assert_allclose(tracker._time_reversed(back).covariance, g.covariance)
+    np.testing.assert_allclose(time_reversed(tracker.layout, back).covariance, g.covariance)
 
 
 def test_the_tracker_does_its_linear_algebra_on_the_configured_blas_threads(sequence,

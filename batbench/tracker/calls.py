@@ -1,18 +1,20 @@
 """How a Tracker's public calls run: in the stepwise order, on the configured BLAS threads.
 
 :class:`TrackerStateError` is the error of a call out of order; :func:`on_blas_threads`
-scopes a public method with ``config.blas_threads`` BLAS threads (once, when nested).
+scopes a public method with ``config.blas_threads`` BLAS threads (once, when nested), as
+:func:`blas_scope` scopes a block.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 
 from threadpoolctl import ThreadpoolController
 
 from batbench.errors import InputError
 
-__all__ = ["TrackerStateError", "on_blas_threads"]
+__all__ = ["TrackerStateError", "blas_scope", "on_blas_threads"]
 
 
 class TrackerStateError(InputError):
@@ -31,6 +33,28 @@ def blas_controller() -> ThreadpoolController:
     not limited.
     """
     return ThreadpoolController()
+
+
+@contextlib.contextmanager
+def blas_scope(tracker):
+    """Run the block on ``tracker.config.blas_threads`` BLAS threads (0: as the process has).
+
+    Counts its depth in ``tracker._blas_depth``: only the outermost scope of nested calls
+    (``run`` calling ``step`` calling ``predict``) enters threadpoolctl.
+    """
+    if not tracker.config.blas_threads or tracker._blas_depth:
+        tracker._blas_depth += 1
+        try:
+            yield
+        finally:
+            tracker._blas_depth -= 1
+        return
+    tracker._blas_depth += 1
+    try:
+        with blas_controller().limit(limits=tracker.config.blas_threads, user_api="blas"):
+            yield
+    finally:
+        tracker._blas_depth -= 1
 
 
 def on_blas_threads(method):

@@ -6,16 +6,19 @@ stepwise API (``initialize``, ``predict``, ``measure``, ``correct``, ``update``,
 2D observations (imported from DLTdv, clicked, or simulated); the image mode adds optical flow
 and corner refinement on top of the same object.
 
-This module holds the filter cycle, the run loop and its re-initialisation policy; the parts
-it assembles live beside it: ``observations`` (input arrays), ``dynamics.filter_dynamics``
-(motion model), ``measurement`` (h(x), gating, noise), ``posterior`` (what a frame records),
+This module holds the filter cycle and the run loop; the parts it assembles live beside it:
+``observations`` (input arrays), ``animal`` (the animal given or learnt), ``dynamics.
+filter_dynamics`` (motion model), ``start`` (initialisation: the points, the first state),
+``measurement`` (h(x), gating, noise), ``noise_calibration`` (the data's noise matched to the
+filter), ``restart`` (divergence, re-initialisation), ``posterior`` (what a frame records),
+``before_start`` (the frames before the start), ``smoothing`` (the RTS pass),
 ``corrections`` and ``edits`` (a user's corrections with undo, clicks), ``calls`` (stepwise
-order, BLAS threads), ``record`` (storage), ``context`` (the evidence protocol).
+order, BLAS threads), ``record`` and ``track_dataset`` (storage, the Dataset), ``context``
+(the evidence protocol).
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
 from dataclasses import replace
 
@@ -23,53 +26,52 @@ import numpy as np
 import xarray as xr
 from tqdm.auto import tqdm
 
-from batbench import schema
 from batbench.errors import InputError
 from batbench.filtering import (
     Gaussian,
-    LinearTransition,
-    PredictionRecord,
     ScaledUnscentedTransform,
     iterated_update,
-    predict_with_record,
-    smooth_step,
     update,
 )
 from batbench.filtering import predict as ukf_predict
 from batbench.model import load as load_model
 from batbench.schema import Source
 from batbench.tracker import validate
-from batbench.tracker.calls import TrackerStateError, blas_controller, on_blas_threads
+from batbench.tracker.animal import Animal, animal_variances, given_animal, learn_animal
+from batbench.tracker.before_start import track_before_start
+from batbench.tracker.calls import TrackerStateError, blas_scope, on_blas_threads
 from batbench.tracker.config import PosePrior, ProcessNoise, TrackerConfig
 from batbench.tracker.context import frame_context
 from batbench.tracker.corrections import Corrections
 from batbench.tracker.dynamics import PoseConstraint, StateLayout, filter_dynamics, forget_rates
 from batbench.tracker.edits import UserEdits
-from batbench.tracker.initialize import InitializationError, fit_initial_pose
+from batbench.tracker.initialize import fit_initial_pose
 from batbench.tracker.measurement import (
     MarkerEvidence,
     MeasurementFunction,
-    chi2_quantile,
     evidence_for_mode,
     gate_outliers,
     marker_moments,
     measurement_noise,
     skin_jacobian,
 )
-from batbench.tracker.observations import align_observations, clicks_as_arrays, first_good_frame
+from batbench.tracker.noise_calibration import (
+    calibrate_noise,
+    followed_noise_scale,
+)
+from batbench.tracker.observations import align_observations
 from batbench.tracker.posterior import write_posterior
-from batbench.tracker.record import FrameStore, VariableSpec
+from batbench.tracker.readout import TrackReadout
+from batbench.tracker.restart import divergence, restart_at, restart_due
+from batbench.tracker.smoothing import smooth_pieces, smoothed_dataset
+from batbench.tracker.start import start_track, state_from_fit
+from batbench.tracker.track_dataset import new_track, store_variables, with_skin_drift
 from batbench.visibility import marker_visibility
 
 __all__ = ["Tracker", "TrackerStateError", "MarkerEvidence"]
 
 
-#: 2D points that are data (a points file, a simulation), as opposed to a user's clicks: the
-#: noise estimated from the recording applies to them
-_DATA_SOURCES = (Source.IMPORTED, Source.SIMULATED)
-
-
-class Tracker(UserEdits):
+class Tracker(UserEdits, TrackReadout):
     """Track an articulated animal through a multi-camera sequence.
 
     Parameters
@@ -129,7 +131,8 @@ class Tracker(UserEdits):
         self._skin_var = None        # (n_marker,) m²: 3D noise shared by a marker's cameras
         self.rig, self.fps = rig, validate.check_fps(fps)
         self.dt = 1.0 / self.fps
-        self._use_animal(animal)
+        if animal is not None:
+            self._set_animal(given_animal(animal, self.model))
         self.layout = StateLayout(self.model.n_q,
                                   order=2 if self.config.dynamics == "constant_acceleration" else 1,
                                   has_scale=self.config.estimate_scale)
@@ -150,7 +153,9 @@ class Tracker(UserEdits):
             # its least squares and normal equations are as small as the filter's: one BLAS
             # thread, like tracking (unlimited, a batch's workers would also fight over cores)
             with self._blas_limits():
-                self._personalise(required=personalise is True)
+                self._set_animal(learn_animal(
+                    self.model, self.rig, self._obs, self._available, self._joint_prior,
+                    required=personalise is True, noise_from_data=self.config.noise_from_data))
         self._h = MeasurementFunction(self.model, self.rig, self.layout,
                                       limits=self.model.limits if self.config.enforce_limits
                                       else None)
@@ -220,63 +225,18 @@ class Tracker(UserEdits):
         new._begin(corrections)
         return new
 
-    def _use_animal(self, animal):
-        """The animal filmed: a Personalisation, a personalised model or an animal TOML."""
-        if animal is None:
-            return
-        from batbench.tracker.personalise import Personalisation
-
-        if isinstance(animal, Personalisation):
-            self.personalisation, self.model = animal, animal.model
-            self._skin_var = animal.marker_sigma_3d ** 2
-        elif hasattr(animal, "marker_positions"):
-            self.model = animal
-        else:
-            from batbench.io.animal import read_animal
-
-            self.model = read_animal(animal, self.model)
-            self.messages.append(f"bone lengths and marker offsets from {animal}")
+    def _set_animal(self, animal: Animal):
+        """Track ``animal`` (:mod:`batbench.tracker.animal`): its model, how it was learnt,
+        its skin noise; what it says goes to ``messages``."""
+        self.model, self.personalisation = animal.model, animal.personalisation
+        self._skin_var = animal.skin_var
+        self.messages += animal.messages
 
     @functools.cached_property
     def _animal_var(self):
-        """Variances the personalised animal's uncertainty adds: angles ``(n_angle,)`` deg²
-        (body roll, pitch, yaw from the rotation vector's, then the joints) and markers
-        ``(n_marker, 3)`` m² (each offset's variance, spread evenly over the world axes)."""
-        p = self.personalisation
-        pose = np.degrees(p.pose_std) ** 2
-        angles = np.concatenate([pose[3:6], pose[6:]])
-        offsets = np.nan_to_num(p.offsets_std) ** 2
-        return angles, np.broadcast_to(offsets.mean(-1, keepdims=True), offsets.shape)
-
-    def _personalise(self, *, required):
-        """Estimate the animal's bones and markers from the observations (see personalise)."""
-        from batbench.tracker.personalise import PersonalisationError, personalise
-
-        _, uv, sigma, source = self._obs
-        try:
-            p = personalise(self.model, self.rig, uv, sigma, available=self._available,
-                            joint_prior_mean=self._joint_prior[0],
-                            joint_prior_std=self._joint_prior[1],
-                            min_markers=min(6, int(self._available.sum())))
-        except PersonalisationError as exc:
-            if required:
-                raise
-            self.messages.append(f"not personalised: {exc}")
-            return
-        self.personalisation, self.model = p, p.model
-        self._skin_var = p.marker_sigma_3d ** 2
-        self.messages.append(
-            f"personalised on {p.frames.size} frames: bone lengths of "
-            f"{', '.join(p.determined) or 'no bone'} determined by the recording (the others "
-            f"stay near the model's); residual {p.rms_whitened:.2f} sigma")
-        self.messages += list(p.messages)
-        if self.config.noise_from_data:
-            # imported observations take their camera's estimated noise (clicks keep theirs)
-            cam = np.where(np.isfinite(p.camera_sigma_px), p.camera_sigma_px, np.nan)
-            imported = np.isin(source, _DATA_SOURCES)
-            sigma[imported] = np.broadcast_to(cam[None, :, None], sigma.shape)[imported]
-            self.messages.append("2D noise per camera from the recording: " + ", ".join(
-                f"{n} {s:.2f} px" for n, s in zip(self.rig.names, cam, strict=True)))
+        """Variances the personalised animal's uncertainty adds: angles ``(n_angle,)`` deg²,
+        markers ``(n_marker, 3)`` m² (:func:`~batbench.tracker.animal.animal_variances`)."""
+        return animal_variances(self.personalisation)
 
     # ------------------------------------------------------------------ set-up
     def _set_dynamics(self):
@@ -286,124 +246,12 @@ class Tracker(UserEdits):
             self.model, self.layout, self.config, self.dt)
 
     def _allocate(self):
-        frames = self._obs[0]
-        F, C, M = frames.size, len(self.rig), self.model.n_marker
-        n_x, n_q, n_a = self.layout.n_state, self.model.n_q, len(self.model.angle_names)
-        layout = schema.track_frame_layout({
-            schema.DOF: n_q, schema.STATE: n_x, schema.STATE_COL: n_x, schema.ANGLE: n_a,
-            schema.CAMERA: C, schema.MARKER: M, schema.XYZ_AXIS: 3, schema.UV_AXIS: 2,
-            schema.UV_AXIS_COL: 2})
-        # frames are stored as they are tracked, in chunks (see tracker.record): a long flight
-        # costs memory for the frames tracked, and chol_cov is kept as its lower triangle
-        self._arrays = FrameStore(F, {k: VariableSpec(shape, dtype, k == "chol_cov")
-                                      for k, (shape, dtype) in layout.items()})
-        coords = schema.coordinates(frames, self.fps, self.rig.names, self.model.marker_names)
-        coords[schema.DOF] = np.asarray(self.model.dof_names, dtype=str)
-        coords[schema.ANGLE] = np.asarray(self.model.angle_names, dtype=str)
-        coords[schema.XYZ_AXIS] = np.array(["x", "y", "z"], dtype=str)
-        names = np.asarray(self.layout.names(self.model.dof_names), dtype=str)
-        coords[schema.STATE] = names
-        coords[schema.STATE_COL] = names
-        coords[schema.UV_AXIS_COL] = np.array(["u", "v"], dtype=str)
-        attrs = schema.global_attrs(title=self._title, model=self.model.name, fps=self.fps,
-                                    config=self.config.to_toml(), smoothed=0,
-                                    mode=getattr(self.evidence, "name", "markers"),
-                                    evidence_config=getattr(self.evidence, "to_toml", str)(),
-                                    state_layout=f"order={self.layout.order} "
-                                                 f"scale={int(self.layout.has_scale)} "
-                                                 "entries=pose,scale,rates")
-        self._ds = schema.annotate(xr.Dataset(self._store_variables(self._arrays),
-                                              coords=coords, attrs=attrs))
-        self._write_animal(self._ds)
-
-    @staticmethod
-    def _store_variables(store) -> dict:
-        """The store's variables as Dataset variables that read it when read."""
-        return {k: store.variable(k, schema.VARIABLES[k][0]) for k in store}
-
-    def _write_animal(self, ds):
-        """The animal's bone lengths and marker offsets (NaN std: the model's, not estimated)."""
-        p, m = self.personalisation, self.model
-        ds.coords[schema.SEGMENT] = np.asarray(m.segment_names, dtype=str)
-        n_seg, M = len(m.segment_names), m.n_marker
-        ds["segment_length"] = (schema.SEGMENT, np.array(m.default_lengths, dtype=float))
-        ds["segment_length_std"] = (schema.SEGMENT, np.full(n_seg, np.nan) if p is None
-                                    else p.lengths_std)
-        ds["marker_offset"] = ((schema.MARKER, schema.XYZ_AXIS), m.offsets * m.scale)
-        ds["marker_offset_std"] = ((schema.MARKER, schema.XYZ_AXIS),
-                                   np.full((M, 3), np.nan) if p is None else p.offsets_std)
-        if p is not None:
-            ds["camera_sigma"] = (schema.CAMERA, p.camera_sigma_px)
-        ds.attrs["personalised"] = int(p is not None)
-        ds.attrs["marker_segments"] = " ".join(m.marker_segments)
-        schema.annotate(ds)
-
-    @property
-    def ds(self) -> xr.Dataset:
-        """The track Dataset (DESIGN.md contract), filled as tracking goes on."""
-        self._corrections.write(self._ds, self._obs[0], self.rig.names,
-                                self.model.marker_names)
-        return self._ds
-
-    def frame_values(self, name: str, frame) -> np.ndarray:
-        """One frame of a per-frame track variable as a new array, without building a Dataset.
-
-        Parameters
-        ----------
-        name : str
-            A variable of :attr:`ds` with a leading ``frame`` axis, e.g. ``"predicted_uv"``.
-        frame : int
-            Frame number.
-
-        Returns
-        -------
-        ndarray
-            The frame's value, e.g. ``(n_camera, n_marker, 2)`` px for ``predicted_uv`` (NaN or
-            0 for a frame not tracked), equal to ``ds[name].sel(frame=frame).values``.
-        """
-        if name not in self._arrays:
-            raise InputError(f"{name!r} is not a per-frame track variable; they are "
-                             f"{', '.join(self._arrays)}")
-        return self._arrays.read(name, self._frame_index(frame))
-
-    @property
-    def frame(self) -> int | None:
-        """Frame number of the latest posterior (None before initialisation)."""
-        return None if self._index is None else int(self._obs[0][self._index])
-
-    @property
-    def data_points(self) -> np.ndarray:
-        """``(n_frame,)`` int: the 2D points the data has in each frame (all cameras)."""
-        return np.isfinite(self._obs[1]).all(-1).sum((1, 2))
-
-    @property
-    def n_frames(self) -> int:
-        return int(self._obs[0].size)
-
-    def _frame_index(self, frame) -> int:
-        hits = np.flatnonzero(self._obs[0] == frame)
-        if hits.size == 0:
-            raise InputError(f"frame {frame} is not in this sequence (frames "
-                             f"{self._obs[0][0]}..{self._obs[0][-1]})")
-        return int(hits[0])
-
-    def _has_posterior(self, i) -> bool:
-        return self._index is not None and self._init_index <= i <= self._index
-
-    def _posterior(self, i) -> Gaussian:
-        """The filtered posterior of frame position ``i`` (a tracked frame), from the store."""
-        if not self._has_posterior(i):
-            raise TrackerStateError(f"frame {int(self._obs[0][i])} has not been tracked")
-        return Gaussian(self._arrays["state_mean"][i], self._arrays["chol_cov"][i])
-
-    def _prior(self, i) -> Gaussian:
-        """The prediction of frame position ``i`` from the posterior before it (remade when it
-        is not among the latest kept: the same computation on the same posterior)."""
-        prior = self._priors.get(i)
-        if prior is None:
-            prior = self._priors[i] = ukf_predict(self._posterior(i - 1), self._F, self._chol_q,
-                                                  scheme=self.scheme)
-        return prior
+        """An empty track of the frames: its store and Dataset (:mod:`~batbench.tracker.
+        track_dataset`)."""
+        self._arrays, self._ds = new_track(
+            self._obs[0], model=self.model, rig=self.rig, layout=self.layout, fps=self.fps,
+            title=self._title, config=self.config, evidence=self.evidence,
+            personalisation=self.personalisation)
 
     # ------------------------------------------------------------------ initialisation
     @on_blas_threads
@@ -428,40 +276,7 @@ class Tracker(UserEdits):
         -------
         InitialFit
         """
-        return self._initialize(frame, clicks, sigma, q_guess)
-
-    def _initialize(self, frame, clicks, sigma, q_guess):
-        uv, sig, index = self._resolve_clicks(frame, clicks, sigma)
-        # clicks that leave a joint undetermined are an error naming what to click; a start on
-        # imported points leaves such joints to the prior (later frames see them) and says so.
-        # A re-fit with the stored clicks (a correction at the initial frame) keeps the rule.
-        again = clicks is not None and self._init_clicks is not None and \
-            clicks is self._init_clicks[1]
-        clicked = self._init_clicked if again else clicks is not None or (
-            self._click_obs is not None and (frame is None or frame == self._click_obs[0]))
-        self._init_clicked = clicked
-        if clicks is None or not again:
-            self._given_clicks = (index, uv.copy(), sig.copy())   # before corrections: undo()
-        self._corrections.apply(index, uv, sig)       # corrections made at the initial frame
-        fit = self._fit_pose(uv, sig, q_guess=q_guess,
-                             allow_unobserved=self.config.allow_unobserved or not clicked)
-        for d in fit.dropped:
-            self.messages.append(f"frame {int(self._obs[0][index])}: dropped the view of {d}")
-        self._last_fit, self._init_clicks = fit, (index, uv, sig)
-        posterior = self._state_from_fit(fit)
-        # everything goes, frames before the start too (a track_before_start() filled them)
-        self._clear_after(-1)
-        self._index = self._init_index = index
-        self._restarts, self._restart_attempts = [], []
-        a = self._arrays
-        a["observed_uv"][index] = uv
-        a["observed_sigma"][index] = np.where(np.isfinite(uv[..., 0]), sig, np.nan)
-        a["observed_source"][index] = np.where(np.isfinite(uv[..., 0]), Source.USER,
-                                               Source.NONE)
-        a["visible"][index] = marker_visibility(self.model, fit.q, self.rig, scale=fit.scale)
-        self._write_posterior(index, posterior, uv)
-        self._stage = "updated"
-        return fit
+        return start_track(self, frame, clicks, sigma, q_guess)
 
     def _fit_pose(self, uv, sig, *, allow_unobserved, q_guess=None):
         """The initial fit (eq. 2-6) of one frame's points with this tracker's model and prior;
@@ -474,89 +289,10 @@ class Tracker(UserEdits):
                                 inconsistent="drop")
 
     def _state_from_fit(self, fit) -> Gaussian:
-        """Filter state of a pose fit: its covariance (eq. 6), rates at their prior spread."""
-        n_q, lay = self.model.n_q, self.layout
-        cov = np.zeros((lay.n_state, lay.n_state))
-        cov[:n_q, :n_q] = fit.cov[:n_q, :n_q]
-        quat = self.model.quaternion_slice
-        u = fit.q[quat]
-        cov[quat, quat] += self._constraint.radial_std ** 2 * np.outer(u, u)
-        v_std = self._initial_rate_std
-        cov[lay.velocity, lay.velocity] = np.diag(v_std**2)
-        if lay.order == 2:
-            a_std = 10 * v_std / np.sqrt(self.dt)
-            cov[lay.acceleration, lay.acceleration] = np.diag(a_std**2)
-        mean = np.zeros(lay.n_state)
-        mean[:n_q] = fit.q
-        if lay.has_scale:
-            si = lay.scale_index
-            mean[si] = fit.scale
-            cov[:n_q, si] = cov[si, :n_q] = fit.cov[:n_q, n_q]
-            cov[si, si] = fit.cov[n_q, n_q]
-        return Gaussian.from_covariance(mean, cov)
-
-    def _restart(self, i) -> bool:
-        """Re-initialise at frame position ``i`` from its observations after a divergence.
-
-        The pose is re-fitted to the frame's own 2D points (from their triangulation, not from
-        the diverged estimate), and the filter restarts there with the fit's covariance; the
-        smoother treats the frames before and after as separate pieces. Returns False when the
-        frame cannot be fitted (too few markers), and the filter goes on as it was.
-        """
-        _, obs_uv, obs_sigma, _ = self._obs
-        uv = obs_uv[i].copy()
-        sig = np.where(np.isfinite(obs_sigma[i]), obs_sigma[i], self.config.marker_sigma_px)
-        self._corrections.apply(i, uv, sig)
-        try:
-            fit = self._fit_pose(uv, sig, allow_unobserved=True)
-        except InitializationError:
-            return False
-        # restart only when the frame's own fit explains it far better than the filter does;
-        # otherwise the filter has not lost the animal (the noise is off) and keeps its memory
-        used = np.isfinite(uv).all(-1) & np.isfinite(self._arrays["reprojection_error"][i])
-        if not used.any():
-            return False
-        filtered_rms = np.sqrt(np.mean(
-            (self._arrays["reprojection_error"][i][used] / sig[used]) ** 2) / 2)
-        if not fit.rms_whitened < 0.5 * filtered_rms:
-            return False
-        post = self._state_from_fit(fit)
-        self._restarts.append(i)
-        self._arrays["restarted"][i] = 1
-        self._write_posterior(i, post, uv)
-        self.messages.append(f"frame {int(self._obs[0][i])}: re-initialised from its "
-                             f"observations after {self.config.restart_after} diverged frames")
-        return True
-
-    def _resolve_clicks(self, frame, clicks, sigma):
-        C, M = len(self.rig), self.model.n_marker
-        frames, obs_uv, obs_sigma, _ = self._obs
-        if sigma is not None:
-            sigma = validate.check_sigma(sigma, "initialize(sigma=...)", (C, M), allow_nan=True)
-        if clicks is None:
-            if self._click_obs is not None and (frame is None or frame == self._click_obs[0]):
-                cf, uv, sig = self._click_obs
-                return uv.copy(), sig.copy() if sigma is None else sigma, self._frame_index(cf)
-            index = self._first_good_frame() if frame is None else self._frame_index(frame)
-            uv = obs_uv[index].copy()
-            sig = np.where(np.isfinite(obs_sigma[index]), obs_sigma[index],
-                           self.config.click_sigma_px) if sigma is None else sigma
-            return uv, sig, index
-        uv, sig, frame = clicks_as_arrays(clicks, frame, self.model, self.rig,
-                                          self.config.click_sigma_px)
-        if sigma is not None:
-            sig = np.broadcast_to(np.asarray(sigma, float), (C, M)).copy()
-        index = self._frame_index(0 if frame is None and frames[0] == 0 else
-                                  (frames[0] if frame is None else frame))
-        return uv, sig, index
-
-    def _first_good_frame(self) -> int:
-        """The earliest frame observed nearly as well as the best one
-        (:func:`~batbench.tracker.observations.first_good_frame`); says so in ``messages``."""
-        index, count, best = first_good_frame(self._obs[1], self.config.min_markers_init)
-        self.messages.append(f"starting at frame {int(self._obs[0][index])}: {count} "
-                             f"markers seen in two or more cameras (the best frame has {best})")
-        return index
+        """Filter state of a pose fit (:func:`~batbench.tracker.start.state_from_fit`)."""
+        return state_from_fit(fit, self.model, self.layout,
+                              radial_std=self._constraint.radial_std,
+                              rate_std=self._initial_rate_std, dt=self.dt)
 
     # ------------------------------------------------------------------ the filter steps
     def _require(self, *stages):
@@ -651,13 +387,8 @@ class Tracker(UserEdits):
         a = self._arrays
         if not self._noise_follows or i - 1 < self._init_index:
             return 1.0
-        before = a["noise_scale"][i - 1]
-        level = 1.0 if not np.isfinite(before) else float(before) ** 2
-        n, nis = a["n_measurements"][i - 1], a["nis"][i - 1]
-        if n > 0 and np.isfinite(nis) and nis > 0:
-            step = np.clip(np.log(nis / n), -1.0, 1.0) / self.config.noise_level_frames
-            level = float(np.clip(level * np.exp(step), 1.0, 100.0))
-        return float(np.sqrt(level))
+        return followed_noise_scale(a["noise_scale"][i - 1], a["n_measurements"][i - 1],
+                                    a["nis"][i - 1], self.config.noise_level_frames)
 
     @on_blas_threads
     def update(self):
@@ -699,26 +430,17 @@ class Tracker(UserEdits):
         a["n_measurements"][i] = n
         a["nis"][i] = result.nis if n else np.nan
         a["log_likelihood"][i] = result.log_likelihood if n else np.nan
-        rejected = int(a["n_rejected"][i])
-        if n and result.nis > chi2_quantile(self.config.divergence_probability, n):
-            a["diverged"][i] = 1
-            self.messages.append(f"frame {self.frame}: innovation failed the gate "
-                                 f"(NIS {result.nis:.0f} for {n} measurements)")
-        elif rejected >= 4 and 2 * rejected > rejected + n // 2:
-            # most points far from the prediction: the filter has lost the animal, even though
-            # the few points it kept agree with it
-            a["diverged"][i] = 1
-            self.messages.append(f"frame {self.frame}: the outlier gate rejected {rejected} of "
-                                 f"{rejected + n // 2} points")
-        else:
-            a["diverged"][i] = 0
+        lost = divergence(result.nis, n, int(a["n_rejected"][i]),
+                          self.config.divergence_probability)
+        a["diverged"][i] = int(lost is not None)
+        if lost is not None:
+            self.messages.append(f"frame {self.frame}: {lost}")
         self._write_posterior(i, post, uv)
         self._stage = "updated"
-        k = self.config.restart_after
-        if k and i - k >= self._init_index and a["diverged"][i - k + 1:i + 1].all() and \
-                not any(r > i - k for r in self._restarts + self._restart_attempts):
-            if not self._restart(i):
-                self._restart_attempts.append(i)
+        if restart_due(a["diverged"], i, init_index=self._init_index,
+                       restart_after=self.config.restart_after,
+                       tried=self._restarts + self._restart_attempts) and not restart_at(self, i):
+            self._restart_attempts.append(i)
         return result
 
     @on_blas_threads
@@ -764,129 +486,40 @@ class Tracker(UserEdits):
                        + "; ".join(new[:5]) + (" ..." if len(new) > 5 else ""))
         return self.ds
 
-    def _first_data_frame(self) -> int:
-        """Position of the first frame with any 2D point (0 when there is none)."""
-        seen = self.data_points > 0
-        return int(np.argmax(seen)) if seen.any() else 0
-
-    def _time_reversed(self, g: Gaussian) -> Gaussian:
-        """The same state with time running the other way: rates negated (a second
-        derivative keeps its sign)."""
-        flip = np.ones(self.layout.n_state)
-        flip[self.layout.velocity] = -1.0
-        return Gaussian(g.mean * flip, g.chol_cov * np.outer(flip, flip))   # D L D
-
     def track_before_start(self, *, progress=True) -> bool:
         """Track the frames before the initial frame: backward from it, then all forward.
 
-        The start is the earliest well-observed frame, not the first with data: the animal
-        may enter the view, or a lab's first frames be sparse. A time-reversed pass (the same
-        filter on the frames in reverse order, rates negated: the motion model is the same
-        either way in time) carries the start's posterior back to the first frame with data.
-        The tracker then starts there with that estimate and tracks the whole flight forward,
-        so the track is one forward filter, which :meth:`smooth` smooths as any other. The
-        estimate's covariance is widened by the start's own (one frame's fit), so that the
-        frames before the start, which the forward pass sees again, do not count twice at
-        full weight. Corrections of those frames are used by both passes.
-
-        Marker mode only, and only from a start on the data's own points, right after
-        :meth:`initialize` (a start on clicks keeps its frame as the first: the clicks are
-        that frame's data). A later :meth:`initialize` (a correction or undo at the first
-        frame re-fits the start) clears the frames before the start again; ``run()`` redoes
-        this pass.
+        The start is the earliest well-observed frame, not the first with data; a
+        time-reversed pass carries its posterior back to the first frame with data, and the
+        track starts there, one forward filter (:mod:`batbench.tracker.before_start` says
+        how, and why the estimate is widened). Marker mode only, and only from a start on
+        the data's own points, right after :meth:`initialize`. A later :meth:`initialize`
+        (a correction or undo at the first frame re-fits the start) clears the frames before
+        the start again; ``run()`` redoes this pass.
 
         Returns
         -------
         bool
             True when frames before the start were tracked (the initial frame moved).
         """
-        i0, first = self._init_index, self._first_data_frame()
-        if self._stage != "updated" or self._index != i0 or first >= i0 or \
-                self._init_clicked or not isinstance(self.evidence, MarkerEvidence):
-            return False
-        _, uv, sig, src = self._obs
-        back = slice(i0, first - 1 if first else None, -1)
-        # the same model, dynamics and noise on the frames in reverse order, a store of its own
-        rev = Tracker._sharing(self, (np.arange(i0 - first + 1), uv[back], sig[back], src[back]),
-                               self._corrections.time_reversed(i0, first))
-        start = self._posterior(i0)
-        rev._index = rev._init_index = 0
-        rev._write_posterior(0, self._time_reversed(start), self._arrays["observed_uv"][i0])
-        rev._stage = "updated"
-        rev.run(progress=False, before_start=False)
-        last = rev._index
-        end = self._time_reversed(rev._posterior(last))
-        widened = Gaussian.from_covariance(end.mean, end.covariance + start.covariance)
-        self._clear_after(-1)
-        for name in self._arrays:
-            self._arrays[name][first] = rev._arrays[name][last]
-        self._index = self._init_index = first
-        self._write_posterior(first, widened, self._arrays["observed_uv"][first])
-        n_bad = int(np.sum(rev._arrays["diverged"][1:last + 1]))
-        self.messages.append(
-            f"frames {int(self._obs[0][first])}..{int(self._obs[0][i0]) - 1} before the start "
-            f"tracked backward from frame {int(self._obs[0][i0])}"
-            + (f" ({n_bad} failed the innovation gate)" if n_bad else "")
-            + f"; the track starts at frame {int(self._obs[0][first])}")
-        return True
+        return track_before_start(self)
 
     @on_blas_threads
     def calibrate_noise(self, n_frames=80, *, iterations=3):
         """Scale the data's 2D noise until the filter's NIS per measurement is 1.
 
-        The bundle adjustment's residuals give each camera's noise about the rigid animal,
-        and so their ratios; but each of its frames fits the pose freely, while the filter is
-        held by its dynamics and meets errors its pose cannot absorb (a calibration's, the
-        skin's), correlated across cameras. So the first ``n_frames`` are tracked and every
-        data point's sigma (and the skin's 3D noise) is scaled by the square root of the mean
-        NIS per measurement (frames above its 99th percentile left out), ``iterations``
-        times, and the tracker is reset to before ``initialize()``. Only the data's points
-        (imported or simulated) change; clicks and corrections keep their sigma.
+        The first ``n_frames`` are tracked and every data point's sigma (and the skin's 3D
+        noise) is scaled by the square root of the mean NIS per measurement, ``iterations``
+        times, and the tracker is reset to before ``initialize()``
+        (:func:`~batbench.tracker.noise_calibration.calibrate_noise` says why). Only the
+        data's points (imported or simulated) change; clicks and corrections keep their sigma.
 
         Returns
         -------
         float
             The overall factor applied to the sigmas.
         """
-        if self._stage != "new":
-            raise TrackerStateError("calibrate_noise() is for a tracker not yet initialised")
-        _, _, sigma_obs, source = self._obs
-        data = np.isin(source, _DATA_SOURCES)
-        n_messages = len(self.messages)
-        total = 1.0
-        for _ in range(iterations):
-            self.initialize()
-            end = min(self._init_index + n_frames, self.n_frames)
-            self.run(stop=None if end == self.n_frames else int(self._obs[0][end]),
-                     progress=False, before_start=False)
-            a = self._arrays
-            rows = slice(self._init_index + 1, end)
-            per = a["nis"][rows] / a["n_measurements"][rows]
-            per = per[np.isfinite(per)]
-            self._clear_after(-1)
-            self._index = self._init_index = None
-            self._stage = "new"
-            if per.size < 5:
-                break
-            factor = float(np.mean(per[per <= np.percentile(per, 99)]))
-            factor = float(np.clip(factor, 0.05, 50.0))
-            sigma_obs[data] *= np.sqrt(factor)
-            if self._skin_var is not None:
-                self._skin_var = self._skin_var * factor
-            self._skin_cache = None
-            total *= np.sqrt(factor)
-        del self.messages[n_messages:]
-        cams = [np.nanmedian(sigma_obs[:, c][data[:, c]]) if data[:, c].any() else np.nan
-                for c in range(len(self.rig))]
-        self.messages.append("2D noise per camera matched to the filter's innovations: "
-                             + ", ".join(f"{n} {s:.2f} px"
-                                         for n, s in zip(self.rig.names, cams, strict=True)))
-        if self._skin_var is not None and np.any(self._skin_var > 0):
-            self.messages.append("skin sliding (3D, shared by a marker's cameras): median "
-                                 f"{1e3 * np.median(np.sqrt(self._skin_var)):.2f} mm, largest "
-                                 f"{1e3 * np.sqrt(self._skin_var.max()):.2f} mm ("
-                                 f"{self.model.marker_names[int(np.argmax(self._skin_var))]})")
-        return total
+        return calibrate_noise(self, n_frames, iterations=iterations)
 
     @on_blas_threads
     def follow_skin(self, ds=None) -> xr.Dataset:
@@ -908,41 +541,18 @@ class Tracker(UserEdits):
         """
         from batbench.tracker.skin import estimate_skin_drift
 
-        # a shallow copy: only the 3D markers change (a long flight's chol_cov is not copied)
-        ds = (self.ds if ds is None else ds).copy(deep=False)
+        ds = self.ds if ds is None else ds
         q = ds["q"].values
         scale = ds["state_mean"].values[:, self.layout.scale_index] if self.layout.has_scale \
             else None
         drift = estimate_skin_drift(self.model, self.rig, q, ds["marker_xyz"].values,
                                     self._obs[1], scale=scale)
-        ds["marker_xyz"] = ds["marker_xyz"] + drift.world
-        ds["marker_xyz_std"] = np.sqrt(ds["marker_xyz_std"] ** 2 + drift.world_var)
-        ds["skin_drift"] = ((schema.FRAME, schema.MARKER, schema.XYZ_AXIS), drift.world,
-                            {"long_name": "slow skin sliding of the marker about its "
-                                          "personalised offset (world axes)", "units": "m"})
-        ds["skin_drift_rate"] = (schema.MARKER, drift.rate_std,
-                                 {"long_name": "random-walk standard deviation of the skin "
-                                               "drift per frame (NaN: not estimated)",
-                                  "units": "m"})
-        ds.attrs["skin_drift"] = 1
-        return ds
+        return with_skin_drift(ds, drift)
 
-    @contextlib.contextmanager
     def _blas_limits(self):
-        # entered once per public call (a nested one inside goes straight through)
-        if not self.config.blas_threads or self._blas_depth:
-            self._blas_depth += 1
-            try:
-                yield
-            finally:
-                self._blas_depth -= 1
-            return
-        self._blas_depth += 1
-        try:
-            with blas_controller().limit(limits=self.config.blas_threads, user_api="blas"):
-                yield
-        finally:
-            self._blas_depth -= 1
+        """Scope of ``config.blas_threads`` BLAS threads (:func:`~batbench.tracker.calls.
+        blas_scope`); entered once per public call, a nested one goes straight through."""
+        return blas_scope(self)
 
     # ------------------------------------------------------------------ rewind
     @on_blas_threads
@@ -976,20 +586,14 @@ class Tracker(UserEdits):
                         model=self.model, layout=self.layout, scheme=self.scheme, rig=self.rig,
                         animal_var=None if self.personalisation is None else self._animal_var)
 
-    def _record(self, k):
-        """What the smoother needs of the prediction from frame position ``k``: made from the
-        posterior when the smoother reaches it, and dropped after (its prediction equals the
-        forward pass's bit for bit: the joint factorisation starts with the same QR as
-        :func:`predict`)."""
-        return predict_with_record(self._posterior(k), self._F, self._chol_q, scheme=self.scheme)
-
     def smooth(self, *, cross_cov: bool = False) -> xr.Dataset:
         """Unscented RTS smoothing of everything tracked since initialisation.
 
-        One backward pass, frame by frame: each prediction's record (gain, backward factor) is
-        made from its posterior when the pass reaches it and dropped after, and the smoothed
-        frames are written into a copy-on-write snapshot of the track's storage, so a long
-        flight holds its filtered track and the smoothed estimates, nothing twice.
+        One backward pass, frame by frame (:func:`~batbench.tracker.smoothing.smooth_pieces`):
+        each prediction's record (gain, backward factor) is made from its posterior when the
+        pass reaches it and dropped after, and the smoothed frames are written into a
+        copy-on-write snapshot of the track's storage, so a long flight holds its filtered
+        track and the smoothed estimates, nothing twice.
 
         Parameters
         ----------
@@ -1019,43 +623,19 @@ class Tracker(UserEdits):
             raise TrackerStateError("finish the frame (update()) before smoothing")
         # a restart after a divergence breaks the chain: each piece is smoothed on its own
         starts = [self._init_index, *sorted(r for r in self._restarts if r <= self._index)]
-        ends = [*starts[1:], self._index + 1]
         store = self._arrays.snapshot()
         observed = self._arrays["observed_uv"]
         n_x = self.layout.n_state
         cross = np.full((self.n_frames, n_x, n_x), np.nan) if cross_cov else None
         with self._blas_limits():
-            for start, end in zip(starts, ends, strict=True):
-                if end - start < 2:
-                    continue
-                last = self._constraint(self._posterior(end - 1))
-                following = Gaussian(np.ascontiguousarray(last.mean),
-                                     np.ascontiguousarray(last.chol_cov))
-                self._write_posterior(end - 1, following, observed[end - 1], store=store)
-                for k in range(end - 2, start - 1, -1):
-                    record = self._record(k)
-                    if cross is not None:
-                        lower = following.chol_cov
-                        cross[k] = record.smoother_gain @ (lower @ lower.T)
-                    following = smooth_step(
-                        self._arrays["state_mean"][k], record.smoother_gain,
-                        record.predicted.mean, record.chol_backward_cov, following,
-                        constraint=self._constraint, step=k - start)
-                    self._write_posterior(k, following, observed[k], store=store)
-        out = self.ds.copy(deep=False)
-        if cross is not None:
-            out["cross_cov"] = (("frame", "state", "state_col"), cross,
-                                {"long_name": "lag-one cross-covariance of the smoothed "
-                                              "states, Cov(x[frame], x[frame + 1])",
-                                 "comment": "units of the state entries (row: this frame, "
-                                            "column: the next)"})
-        for name, var in self._store_variables(store).items():
-            out[name] = var.copy(deep=False)
-            out[name].attrs.update(self._ds[name].attrs)
-        out.attrs["smoothed"] = 1
-        out.attrs["title"] = self._title + " (RTS smoothed)"
-        self.smoothed = out
-        return out
+            smooth_pieces(zip(starts, [*starts[1:], self._index + 1], strict=True),
+                          self._posterior, lambda k: self._arrays["state_mean"][k],
+                          self._record, self._constraint,
+                          lambda k, g: self._write_posterior(k, g, observed[k], store=store),
+                          cross=cross)
+        self.smoothed = smoothed_dataset(self.ds, store_variables(store),
+                                         title=self._title, cross=cross)
+        return self.smoothed
 
     def save(self, path, *, smoothed=False):
         """Write the track (or its smoothed version) to NetCDF atomically; returns the path."""
@@ -1130,48 +710,6 @@ class Tracker(UserEdits):
         for _ in range(self._index + 1, last):
             self.step()
             yield self.frame
-
-    @property
-    def stage(self) -> str:
-        """Where the stepwise cycle stands: "new", "predicted", "measured" or "updated"."""
-        return self._stage
-
-    @property
-    def initial_frame(self) -> int | None:
-        """Frame number of the initialisation (None before it)."""
-        return None if self._init_index is None else int(self._obs[0][self._init_index])
-
-    @property
-    def transition(self) -> LinearTransition:
-        """The dynamics of one frame step, ``x_{k+1} = F x_k (+ offset)`` (the motion prior's
-        reversion towards the typical posture is the offset; ``None`` without a pose prior)."""
-        return self._F
-
-    @property
-    def chol_process_noise(self) -> np.ndarray:
-        """Lower Cholesky factor ``(n_state, n_state)`` of the process noise of one frame step
-        (state units: m, quaternion, rad, and their rates per second)."""
-        return self._chol_q
-
-    @property
-    def pose_constraint(self) -> PoseConstraint:
-        """The constraint applied to every posterior: unit quaternion, joint limits if
-        ``config.enforce_limits``."""
-        return self._constraint
-
-    @on_blas_threads
-    def prediction_record(self, frame) -> PredictionRecord:
-        """What the smoother needs of the prediction from ``frame`` to the next: made again from
-        the frame's posterior, equal bit for bit to the forward pass's prediction.
-
-        Raises
-        ------
-        InputError
-            ``frame`` is not a frame of this sequence.
-        TrackerStateError
-            ``frame`` has not been tracked.
-        """
-        return self._record(self._frame_index(frame))
 
     def close(self) -> None:
         """Stop the evidence's image reader thread (it restarts on demand)."""
