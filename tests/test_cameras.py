@@ -17,6 +17,7 @@ from batbench.cameras import (
     dlt_to_camera,
     dlt_triangulate,
     epipolar_line,
+    fit_dlt,
     fundamental_matrix,
     pixels_from_opencv,
     pixels_to_opencv,
@@ -272,6 +273,58 @@ def test_dlt_pixel_conventions_are_consistent():
             for L, c in zip(L_bl, rig, strict=True)]
     np.testing.assert_allclose(CameraRig(cams).project(xyz), uv_cv, atol=1e-8)
     assert CameraRig(cams).in_front(xyz).all()
+
+
+@pytest.mark.parametrize("origin", ["top-left", "bottom-left"])
+def test_fit_dlt_recovers_a_pinhole_cameras_dlt(origin):
+    """Oracle: control points through an undistorted camera give back its DLT exactly, in the
+    pixels' own convention, and with noise the fit stays within the noise."""
+    rng = np.random.default_rng(21)
+    cam = random_camera(rng, n_dist=0)
+    xyz = points_in_view(rng, 60)
+    uv = pixels_from_opencv(cam.project(xyz), image_height=cam.size[1], origin=origin,
+                            index_base=1)
+    truth = camera_to_dlt(cam, origin=origin, index_base=1)
+    for refine in (False, True):
+        L = fit_dlt(xyz, uv, refine=refine)
+        np.testing.assert_allclose(dlt_project(L, xyz), uv, atol=1e-6)
+        np.testing.assert_allclose(L, truth, rtol=1e-6, atol=1e-9 * np.abs(truth).max())
+    noisy = uv + rng.normal(scale=0.5, size=uv.shape)
+    L = fit_dlt(xyz, noisy)
+    # the least-squares fit leaves less residual than the true DLT has on noisy points...
+    resid = np.linalg.norm(dlt_project(L, xyz) - noisy, axis=-1)
+    assert np.mean(resid**2) <= np.mean(np.linalg.norm(uv - noisy, axis=-1) ** 2)
+    # ...and reprojects the noise-free points within a fraction of the noise
+    assert np.abs(dlt_project(L, xyz) - uv).max() < 0.5
+
+
+def test_fit_dlt_leaves_lens_distortion_as_residuals():
+    """A DLT cannot hold radial distortion: fitted to distorted pixels it leaves residuals that
+    grow with the distortion, and none without it."""
+    rng = np.random.default_rng(22)
+    base = random_camera(rng, n_dist=0)
+    xyz = points_in_view(rng, 200)
+    medians = []
+    for k1 in (0.0, -0.1, -0.3):
+        cam = base.replace(dist=np.array([k1, 0.0, 0.0, 0.0]))
+        uv = cam.project(xyz)
+        resid = np.linalg.norm(dlt_project(fit_dlt(xyz, uv), xyz) - uv, axis=-1)
+        medians.append(float(np.median(resid)))
+    assert medians[0] < 1e-6 < medians[1] < medians[2], medians
+
+
+def test_fit_dlt_refuses_too_few_or_coplanar_points():
+    rng = np.random.default_rng(23)
+    cam = random_camera(rng, n_dist=0)
+    xyz = points_in_view(rng, 30)
+    with pytest.raises(InputError, match="at least 6"):
+        fit_dlt(xyz[:5], cam.project(xyz[:5]))
+    with pytest.raises(InputError, match=r"xyz \(N, 3\) and uv \(N, 2\)"):
+        fit_dlt(xyz, cam.project(xyz)[:10])
+    flat = xyz.copy()
+    flat[:, 2] = 0.0
+    with pytest.raises(CalibrationError, match="coplanar"):
+        fit_dlt(flat, cam.project(flat))
 
 
 def test_dlt_triangulate_noise_free_and_missing_views():

@@ -42,6 +42,7 @@ __all__ = [
     "projection_to_dlt",
     "dlt_project",
     "dlt_triangulate",
+    "fit_dlt",
     "pixels_to_opencv",
     "pixels_from_opencv",
     "pixel_convention_matrix",
@@ -383,3 +384,82 @@ def dlt_triangulate(coefs, uv) -> DltReconstruction:
         rmse = np.sqrt(sq / dof)
     rmse = np.where(ok, rmse, np.nan)
     return DltReconstruction(xyz=xyz, residual=rmse, n_views=n_views)
+
+
+def fit_dlt(xyz, uv, *, refine: bool = True) -> np.ndarray:
+    """The 11 DLT coefficients that best map control points to their pixels.
+
+    What a wand or frame calibration exported as a DLT does (easyWand's ``dltCoefs``, DLTdv's
+    ``mdlt_computeCoefficients``): a linear fit of ``P (3, 4)`` (Hartley-normalised points and
+    pixels, smallest singular vector), then, with ``refine``, Gauss-Newton (Levenberg-Marquardt)
+    on the pixel residuals. A DLT holds no lens distortion: fitted to distorted pixels it
+    absorbs what a projective map can (mostly a change of focal length) and leaves the rest as
+    residuals, largest towards the image corners.
+
+    Parameters
+    ----------
+    xyz : (N, 3) array_like
+        Control points, world units (metres); N >= 6, not all on one plane.
+    uv : (N, 2) array_like
+        Their pixels in any convention; the coefficients come out in that convention.
+    refine : bool, keyword-only
+        Minimise the reprojection error after the linear fit (default True).
+
+    Returns
+    -------
+    (11,) ndarray
+
+    Raises
+    ------
+    InputError
+        For fewer than 6 finite correspondences or mismatched shapes.
+    CalibrationError
+        When the points are degenerate (coplanar or collinear: rank < 11).
+
+    Examples
+    --------
+    >>> cam = Camera.look_at("c", (640, 480), 800.0, (2.0, 0.0, 0.5), (0.0, 0.0, 0.0))
+    >>> xyz = np.random.default_rng(0).uniform(-0.3, 0.3, size=(40, 3))
+    >>> L = fit_dlt(xyz, cam.project(xyz))
+    >>> bool(np.allclose(L, camera_to_dlt(cam), rtol=1e-7))
+    True
+    """
+    xyz = np.asarray(xyz, dtype=float)
+    uv = np.asarray(uv, dtype=float)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or uv.shape != (len(xyz), 2):
+        raise InputError(f"fit_dlt needs xyz (N, 3) and uv (N, 2); got {xyz.shape} and "
+                         f"{uv.shape}")
+    ok = np.isfinite(xyz).all(1) & np.isfinite(uv).all(1)
+    xyz, uv = xyz[ok], uv[ok]
+    if len(xyz) < 6:
+        raise InputError(f"fit_dlt needs at least 6 finite control points; got {len(xyz)}")
+
+    def normaliser(points):
+        # Hartley: centre, and scale to an RMS distance of sqrt(dim)
+        centre = points.mean(axis=0)
+        spread = np.sqrt(np.mean(np.sum((points - centre) ** 2, axis=1)))
+        k = np.sqrt(points.shape[1]) / max(spread, 1e-300)
+        T = np.eye(points.shape[1] + 1)
+        T[:-1, :-1] *= k
+        T[:-1, -1] = -k * centre
+        return T
+
+    T3, T2 = normaliser(xyz), normaliser(uv)
+    X = (T3 @ np.c_[xyz, np.ones(len(xyz))].T).T
+    x = (T2 @ np.c_[uv, np.ones(len(uv))].T).T
+    zero = np.zeros_like(X)
+    A = np.concatenate([np.c_[X, zero, -x[:, :1] * X], np.c_[zero, X, -x[:, 1:2] * X]])
+    _, sv, vt = np.linalg.svd(A, full_matrices=False)
+    if sv[-2] <= 1e-9 * sv[0]:
+        raise CalibrationError("the control points are degenerate (coplanar or collinear); "
+                               "a 3D DLT needs points spread through a volume")
+    P = np.linalg.solve(T2, vt[-1].reshape(3, 4)) @ T3
+    L = projection_to_dlt(P)
+    if not refine:
+        return L
+    from scipy.optimize import least_squares
+
+    def residual(c):
+        return (dlt_project(c, xyz) - uv).ravel()
+
+    return least_squares(residual, L, method="lm", x_scale="jac").x
