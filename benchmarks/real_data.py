@@ -55,12 +55,49 @@ Protocol (fixed; the seed is the only choice)
 * Random streams: ``numpy.random.default_rng([seed, part, flight])`` spawns the rig's small
   variation, the pixel noise and the hiding, so each is reproducible on its own.
 
+* **The lab's own reference** (every run, beside the true 3D): DLTdv's least-squares
+  triangulation (:func:`batbench.cameras.dlt_triangulate`) with the coefficients written, of
+  every 2D point before any was hidden (after occlusion, noise and mis-clicks). A lab's 3D is
+  that, so it shares the calibration's and the clicks' errors; an independent check's
+  reference points are most likely it. It exists where two or more cameras saw the marker;
+  scores against it (``vs_lab``) use its own hidden points (``hidden_points`` with it).
+
+Lab-like recordings (``--lab``; each part can be set alone, the defaults are today's proxy)
+--------------------------------------------------------------------------------------------
+* ``--marker-set issue`` (Brown): only :data:`ISSUE_LANDMARKS`, one wing's shoulder, elbow,
+  wrist, wingtip and 5th-digit tip, the ankle, the sternum and a lumbar (dorsal midline) point,
+  the last two as custom markers: the independent check's kind of marker set (no knee, no
+  inner digit joints, no body marker of the model). Not implied by ``--lab``.
+* **Occlusion by the wing** (``--occlusion-deg``, :func:`facing_visibility`): every marker is
+  on one side of the wing (the plane of shoulder, wrist and wingtip, turning with the
+  wingbeat) or of the trunk (:data:`SURFACES`); a camera sees it from that side, or from the
+  other side up to ``--occlusion-deg`` past edge-on. So each camera loses markers at some
+  phases of every wingbeat, as in a wind tunnel, and a lab has fewer points in three or four
+  views. The angle (:data:`LAB_OCCLUSION_DEG`) is tuned only so that per-frame triangulation
+  recovers about 80% of the hidden points (the check's 79-81%), against the lab's reference.
+  Occluded points are missing before the hiding (as a lab's unclicked frames).
+* **Lenses and a wand calibration** (``--distortion K1``, :func:`lab_dlt`): the cameras that
+  project have radial (and slight tangential) distortion; the DLT written is each camera's
+  11-parameter DLT fitted to a wand waved through the flight volume (400 positions, 0.5 px),
+  as easyWand's DLT export: it cannot hold the distortion, so it leaves residuals that grow
+  towards the image corners. ``k1`` (:data:`LAB_K1`, each camera 0.8-1.2 times it) is tuned
+  only so that those residuals on the wand come out at the check's 1-2 px median and ~5 px
+  p95; DLTdv's residuals (``dltres``) of the flight's clicks are reported too. The images stay
+  1024 x 1024 px (``--image-size``): what sets the millimetres is the pixel scale, and with
+  the check's 2560 x 1600 px framing this flight, per-frame triangulation would agree with
+  the lab's to 0.2 mm, where the issue reports about 1 mm (here: 0.3-0.6 mm).
+* **Human digitising** (``--noise-px``, ``--misclick-rate``): 1 px Gaussian noise per axis and
+  2% of the clicks moved 3-20 px in a random direction (:func:`misclick`).
+* Random streams: the lenses, the wand and the mis-clicks are drawn from two further streams
+  spawned after the first four, so today's proxy is drawn exactly as before.
+
 A tracker run that exits non-zero (or times out) gives a failure row with its last error line;
 the triangulation rows are scored regardless.
 
 Usage: ``python benchmarks/real_data.py [--flights 1 2 3 4] [--seeds 0] [--frames N] [--fast]
 [--parts brown starling control] [--no-smooth] [--track-args "--allow-unobserved"] [--keep DIR]
-[--calibration-error PX] [--json]``
+[--calibration-error PX] [--marker-set issue] [--lab] [--occlusion-deg DEG] [--distortion K1]
+[--noise-px PX] [--misclick-rate F] [--json]``
 """
 
 from __future__ import annotations
@@ -72,13 +109,21 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 import batbench
-from batbench.cameras import camera_to_dlt, dlt_triangulate, triangulate
+from batbench.cameras import (
+    CameraRig,
+    camera_to_dlt,
+    dlt_project,
+    dlt_triangulate,
+    fit_dlt,
+    pixels_from_opencv,
+    triangulate,
+)
 from batbench.io import (
     BROWN_TO_BATBENCH_AXES,
     load_dltdv_recording,
@@ -90,7 +135,7 @@ from batbench.io import (
     write_dlt_coefficients,
     write_dltdv_points,
 )
-from batbench.sim import corridor_rig, perturb_rig
+from batbench.sim import corridor_rig, fit_focal, perturb_rig
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "sample_flight"
@@ -111,6 +156,71 @@ BROWN_MAP = {
     "str": {"segment": "body", "name": "sternum"},
     "lmb": {"segment": "body", "name": "lumbar"},
 }
+
+#: the issue's marker set as far as the Brown files have it: one wing's shoulder, elbow, wrist,
+#: wingtip (d3 tip) and 5th-digit tip, the ankle, and the sternum and a dorsal midline (lumbar)
+#: point as custom markers; no knee, no inner digit joints, no model body marker
+ISSUE_LANDMARKS = ("shdR", "elbR", "wstR", "t3R", "t5R", "ankR", "str", "lmb")
+
+#: the surface each landmark is painted on, for the occlusion rule (:func:`facing_visibility`):
+#: ("wing", +1) the wing's dorsal side, ("wing", -1) its ventral side (the leg hangs below the
+#: membrane it spans), ("body", +1) the back, ("body", -1) the chest
+SURFACES = {
+    "shdR": ("wing", 1), "elbR": ("wing", 1), "wstR": ("wing", 1), "t3R": ("wing", 1),
+    "t4R": ("wing", 1), "mcp5R": ("wing", 1), "ip5R": ("wing", 1), "t5R": ("wing", 1),
+    "kneeR": ("wing", -1), "ankR": ("wing", -1), "str": ("body", -1), "lmb": ("body", 1),
+}
+
+#: lab-like conditions (``--lab``): the occlusion angle, tuned only so that per-frame
+#: triangulation recovers ~80% of the hidden points (as on the independent check's flights)
+LAB_OCCLUSION_DEG = 47.0
+#: lab-like conditions: radial distortion k1 of the lenses (each camera 0.8-1.2 times it), tuned
+#: only so that the DLT fitted to the wand has 1-2 px median and ~5 px p95 residuals
+LAB_K1 = -1.0
+LAB_NOISE_PX = 1.0            # human digitising, px (Gaussian, per axis)
+LAB_MISCLICK_RATE = 0.02      # fraction of the 2D clicks that are mis-clicks
+LAB_MISCLICK_PX = (3.0, 20.0)  # a mis-click's distance from the marker, px (uniform)
+LAB_WAND_POINTS = 400         # wand positions of the calibration
+LAB_WAND_NOISE_PX = 0.5       # the wand's ends are auto-tracked: finer than the clicks
+LAB_IMAGE_SIZE = IMAGE_SIZE    # see the protocol: the pixel scale, not the sensor, matters
+
+
+@dataclass(frozen=True)
+class LabConditions:
+    """What makes the proxy like a real lab's recording (``--lab``; the module's protocol).
+
+    Attributes
+    ----------
+    noise_px : float
+        Gaussian digitising noise, px per axis.
+    misclick_rate : float
+        Fraction of the 2D clicks moved by a mis-click.
+    misclick_px : (float, float)
+        A mis-click's distance from the marker, px, uniform between the two.
+    occlusion_deg : float or None
+        The occlusion rule's angle (:func:`facing_visibility`); None: no occlusion.
+    distortion_k1 : float
+        Radial distortion of the lenses that project (0: none, and the DLT written is the
+        rig's own); otherwise the DLT written is the one fitted to a wand (:func:`lab_dlt`).
+    wand_points : int
+    wand_noise_px : float
+    image_size : (int, int)
+        The cameras' images, px (each camera framing the whole flight).
+    """
+
+    noise_px: float = LAB_NOISE_PX
+    misclick_rate: float = LAB_MISCLICK_RATE
+    misclick_px: tuple = LAB_MISCLICK_PX
+    occlusion_deg: float | None = LAB_OCCLUSION_DEG
+    distortion_k1: float = LAB_K1
+    wand_points: int = LAB_WAND_POINTS
+    wand_noise_px: float = LAB_WAND_NOISE_PX
+    image_size: tuple = LAB_IMAGE_SIZE
+
+
+#: today's proxy: 0.7 px noise, no mis-click, no occlusion, the rig's exact DLT
+KIND = LabConditions(noise_px=NOISE_PX, misclick_rate=0.0, occlusion_deg=None, distortion_k1=0.0,
+                     image_size=IMAGE_SIZE)
 
 #: bat52 bones whose two ends both carry a Brown marker: segment -> (base landmark, tip landmark)
 BROWN_BONES = {
@@ -203,6 +313,157 @@ def hidden_points(hidden, reference_xyz):
     """
     hidden = np.asarray(hidden, dtype=bool)
     return hidden.any(axis=1) & np.all(np.isfinite(reference_xyz), axis=-1)
+
+
+def _fill_frames(series):
+    """Linear interpolation of a ``(n_frame, k)`` series over its NaN frames (ends held)."""
+    out = np.array(series, dtype=float)
+    frames = np.arange(len(out))
+    ok = np.isfinite(out).all(axis=1)
+    if not ok.any():
+        return out
+    for a in range(out.shape[1]):
+        out[:, a] = np.interp(frames, frames[ok], out[ok, a])
+    return out
+
+
+def facing_visibility(xyz, names, centres, *, angle_deg, surfaces=None):
+    """Which camera sees which marker at which frame, by the surface the marker is on.
+
+    A marker is painted on one side of a surface (:data:`SURFACES`): of the wing, whose plane
+    is spanned by the shoulder, the wrist and the wingtip (``shdR``, ``wstR``, ``t3R``) and
+    turns with the wingbeat, or of the trunk, whose dorsal normal is taken as the world's up
+    (level flight in a wind tunnel). A camera sees it when it looks at that side, or at the
+    other side at most ``angle_deg`` from edge-on (a marker has thickness, sits on a bone that
+    stands off the membrane, on an edge): with ``d`` the unit direction from the marker to
+    the camera and ``n`` the side's outward normal, visible iff ``d . n > -sin(angle_deg)``.
+    So the wing hides its own markers from the cameras on its other side at some phases of
+    each wingbeat, camera by camera, as in a wind tunnel.
+
+    Parameters
+    ----------
+    xyz : (n_frame, n_marker, 3) array_like
+        The markers, metres (NaN where missing; the wing plane is interpolated over them).
+    names : sequence of str
+        Landmark names; those without a surface are always visible.
+    centres : (n_camera, 3) array_like
+        The cameras' optical centres, metres.
+    angle_deg : float
+        How far past edge-on a camera still sees a marker, degrees (90: always).
+    surfaces : dict, optional
+        Landmark -> (surface, side); default :data:`SURFACES`.
+
+    Returns
+    -------
+    (n_frame, n_camera, n_marker) ndarray of bool
+
+    Examples
+    --------
+    >>> xyz = np.zeros((1, 4, 3))
+    >>> xyz[0, :, :] = [[0, 0, 0], [0.1, -0.1, 0], [0, -0.2, 0], [0, 0, 0]]  # a level wing
+    >>> above_below = np.array([[0, 0, 2.0], [0, 0, -2.0]])
+    >>> facing_visibility(xyz, ["shdR", "wstR", "t3R", "str"], above_below,
+    ...                   angle_deg=10)[0].astype(int).tolist()
+    [[1, 1, 1, 0], [0, 0, 0, 1]]
+    """
+    surfaces = SURFACES if surfaces is None else surfaces
+    xyz = np.asarray(xyz, dtype=float)
+    centres = np.asarray(centres, dtype=float)
+    n_frame, n_marker = xyz.shape[:2]
+    visible = np.ones((n_frame, len(centres), n_marker), bool)
+    normals = {"body": np.broadcast_to([0.0, 0.0, 1.0], (n_frame, 3))}
+    if all(n in names for n in ("shdR", "wstR", "t3R")):
+        shd, wst, tip = (xyz[:, names.index(n)] for n in ("shdR", "wstR", "t3R"))
+        wing = _fill_frames(np.cross(tip - shd, wst - shd))
+        wing /= np.linalg.norm(wing, axis=1, keepdims=True)
+        # the dorsal side is the one facing up over the flight (either wing's cross product)
+        normals["wing"] = wing if np.nanmean(wing[:, 2]) >= 0 else -wing
+    direction = centres[None, :, None, :] - xyz[:, None, :, :]
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    threshold = -np.sin(np.radians(angle_deg))
+    for k, name in enumerate(names):
+        surface, side = surfaces.get(name, (None, 0))
+        if surface not in normals:
+            continue
+        facing = side * np.einsum("fci,fi->fc", direction[:, :, k], normals[surface])
+        visible[:, :, k] = ~(facing <= threshold)       # NaN (no marker): left visible
+    return visible
+
+
+def lab_dlt(rig, flight_xyz, *, distortion_k1, rng, wand_points=LAB_WAND_POINTS,
+            wand_noise_px=LAB_WAND_NOISE_PX):
+    """A distorting rig and the DLT a wand calibration of it exports, as easyWand does.
+
+    Each camera gets radial distortion ``k1`` (0.8-1.2 times ``distortion_k1``, with ``k2``
+    of ``-k1 / 4`` and tangential terms of ``|k1|`` 5e-4), its focal length refitted so the whole
+    flight stays in view. A wand is waved through the flight volume (its bounding box grown by
+    10% per side): ``wand_points`` positions, projected through the distorting lenses with
+    ``wand_noise_px`` of noise, and each camera's 11-parameter DLT fitted to the ones it sees
+    (:func:`batbench.cameras.fit_dlt`). The DLT cannot hold the distortion: its residuals on
+    the wand are what easyWand reports of such a calibration.
+
+    Parameters
+    ----------
+    rig : CameraRig
+        Undistorted cameras (:func:`batbench.sim.corridor_rig`).
+    flight_xyz : (..., 3) array_like
+        The flight's markers, metres, to frame.
+    distortion_k1 : float
+    rng : numpy.random.Generator
+    wand_points : int, keyword-only
+    wand_noise_px : float, keyword-only
+
+    Returns
+    -------
+    rig : CameraRig
+        The distorting cameras that project the flight.
+    coefs : (n_camera, 11) ndarray
+        The DLT fitted, DLTdv8's pixels (top-left, first pixel centre 1).
+    residual_px : (n,) ndarray
+        The DLT's reprojection residuals on the wand, px (every camera's).
+    """
+    points = np.asarray(flight_xyz, dtype=float).reshape(-1, 3)
+    points = points[np.isfinite(points).all(1)]
+    cameras = []
+    for cam in rig:
+        k1 = distortion_k1 * rng.uniform(0.8, 1.2)
+        dist = np.array([k1, -0.25 * k1, *(abs(k1) * rng.normal(0.0, 5e-4, size=2))])
+        cameras.append(fit_focal(cam.replace(dist=dist), points))
+    lens = CameraRig(cameras)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    grow = 0.1 * (hi - lo)
+    wand = rng.uniform(lo - grow, hi + grow, size=(wand_points, 3))
+    coefs, residuals = [], []
+    for cam in lens:
+        uv = cam.project(wand) + rng.normal(scale=wand_noise_px, size=(wand_points, 2))
+        seen = cam.in_image(uv) & cam.in_front(wand)
+        uv_file = pixels_from_opencv(uv[seen], origin="top-left", index_base=1)
+        L = fit_dlt(wand[seen], uv_file)
+        coefs.append(L)
+        residuals.append(np.linalg.norm(dlt_project(L, wand[seen]) - uv_file, axis=-1))
+    return lens, np.stack(coefs), np.concatenate(residuals)
+
+
+def misclick(uv, rate, distance_px, rng):
+    """Move a fraction ``rate`` of the finite 2D points ``(..., 2)`` by a mis-click.
+
+    Each chosen point moves in a uniformly random direction by a distance uniform in
+    ``distance_px`` (px): a click on a neighbouring feature or the marker's edge.
+
+    Returns
+    -------
+    uv : (..., 2) ndarray
+        The clicks.
+    moved : (...) ndarray of bool
+    """
+    uv = np.array(uv, dtype=float)
+    finite = np.isfinite(uv).all(-1)
+    moved = finite & (rng.random(finite.shape) < rate)
+    n = int(moved.sum())
+    angle = rng.uniform(0.0, 2 * np.pi, n)
+    radius = rng.uniform(*distance_px, n)
+    uv[moved] += np.stack([np.cos(angle), np.sin(angle)], axis=-1) * radius[:, None]
+    return uv, moved
 
 
 def score_points(estimate, reference, mask, names):
@@ -347,23 +608,34 @@ def _masks(scored, views, tri):
             "triangulated": scored & np.all(np.isfinite(tri), axis=-1)}
 
 
-def _tracker_rows(run, markers, reference, masks, n_frame, names):
-    """Score a track run on each mask; a failure row when the run failed."""
+def _scores(xyz, reference, masks, names):
+    """Coverage and the score on each mask of one method against one reference."""
+    return {"coverage": coverage(xyz, reference),
+            **{key: score_points(xyz, reference, mask, names) for key, mask in masks.items()}}
+
+
+def _tracker_rows(run, markers, reference, masks, n_frame, names, *, vs_lab=None):
+    """Score a track run on each mask; a failure row when the run failed.
+
+    ``vs_lab``: ``(reference, masks)`` of a second reference (the lab's own triangulation),
+    scored under the key ``vs_lab``.
+    """
     row = {"status": run.status, "command": run.command, "seconds": round(run.seconds, 1),
            "message": run.message}
     if run.status != "ok":
         return row, None
     xyz, extras, lengths = track_xyz(run.output, markers, n_frame)
     row.update(extras)
-    row["coverage"] = coverage(xyz, reference)
-    for key, mask in masks.items():
-        row[key] = score_points(xyz, reference, mask, names)
+    row.update(_scores(xyz, reference, masks, names))
+    if vs_lab is not None:
+        row["vs_lab"] = _scores(xyz, *vs_lab, names)
     return row, lengths
 
 
 # ------------------------------------------------------------------------------ brown bat
 def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, track_args=(),
-                 workdir, timeout=1800.0, calibration_error=0.0):
+                 workdir, timeout=1800.0, calibration_error=0.0, marker_set="default",
+                 lab=KIND):
     """Project one Brown flight through a simulated rig, hide, track and score it.
 
     Parameters
@@ -385,6 +657,11 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
     calibration_error : float, keyword-only
         Reprojection RMS (px) by which the DLT coefficients written differ from the rig that
         projected (:func:`batbench.sim.perturb_rig`); 0, the default, writes the rig itself.
+    marker_set : {"default", "issue"}, keyword-only
+        "default": every landmark of :data:`BROWN_MAP` the file has (12); "issue": only
+        :data:`ISSUE_LANDMARKS` (8), the independent check's kind of marker set.
+    lab : LabConditions, keyword-only
+        Noise, mis-clicks, occlusion, lenses (default :data:`KIND`, today's proxy).
 
     Returns
     -------
@@ -396,20 +673,23 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
     workdir.mkdir(parents=True, exist_ok=True)
     table = read_marker_table(path, units="cm",
                               axes=BROWN_TO_BATBENCH_AXES)
-    names = [n for n in BROWN_MAP if n in table.names]
+    if marker_set not in ("default", "issue"):
+        raise ValueError(f"marker_set must be 'default' or 'issue'; got {marker_set!r}")
+    wanted = ISSUE_LANDMARKS if marker_set == "issue" else tuple(BROWN_MAP)
+    names = [n for n in wanted if n in table.names]
     reference = np.stack([table[n] for n in names], axis=1)
     if frames is not None:
         reference = reference[:frames]
-    result = {"flight": flight, "seed": seed}
+    result = {"flight": flight, "seed": seed, "marker_set": marker_set}
     result.update(markers_through_rig(
         reference, {n: BROWN_MAP[n] for n in names}, np.random.default_rng([seed, 0, flight]),
         bones=BROWN_BONES, smooth=smooth, track_args=track_args, workdir=workdir,
-        timeout=timeout, calibration_error=calibration_error))
+        timeout=timeout, calibration_error=calibration_error, lab=lab))
     return result
 
 
 def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, track_args=(),
-                        workdir, timeout=1800.0, calibration_error=0.0):
+                        workdir, timeout=1800.0, calibration_error=0.0, lab=KIND):
     """3D markers through a simulated rig, hidden, written as DLTdv files, tracked and scored.
 
     Parameters
@@ -419,22 +699,46 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
     mapping : dict
         Landmark name -> model marker name or custom-marker table, one per marker, in order.
     rng : numpy.random.Generator
-        Spawns the rig's variation, the pixel noise and the hiding.
+        Spawns the rig's variation, the pixel noise and the hiding (and, after those, the
+        lab conditions' lenses and wand, occlusion-free mis-clicks).
     bones : dict, optional
         Segment -> (base landmark, tip landmark) whose distances the track's bone lengths are
         compared with.
+    lab : LabConditions, keyword-only
+        Noise, mis-clicks, occlusion and lens distortion (default :data:`KIND`, today's proxy).
 
-    Other parameters are :func:`brown_flight`'s. Returns the rows of one flight.
+    Other parameters are :func:`brown_flight`'s. Returns the rows of one flight; each method is
+    scored against the true 3D and (under ``vs_lab``) against the lab's own triangulation.
     """
     names = list(mapping)
     reference = np.asarray(reference, dtype=float)
     n_frame = len(reference)
-    # a fourth stream for the calibration error: the first three are those of spawn(3)
+    # a fourth stream for the calibration error: the first three are those of spawn(3); the
+    # lab conditions' streams come after them, so today's proxy is drawn as it always was
     rng_rig, rng_noise, rng_hide, rng_calibration = rng.spawn(4)
-    rig = corridor_rig(reference, n_camera=4, size=IMAGE_SIZE, rng=rng_rig)
+    rng_lens, rng_click = rng.spawn(2)
+    rig = corridor_rig(reference, n_camera=4, size=lab.image_size, rng=rng_rig)
+    if lab.distortion_k1:
+        if calibration_error:
+            raise ValueError("--calibration-error perturbs an exact DLT; with lens distortion "
+                             "the DLT is the wand's fit already: give one of the two")
+        rig, coefs_written, wand_residual = lab_dlt(
+            rig, reference, distortion_k1=lab.distortion_k1, rng=rng_lens,
+            wand_points=lab.wand_points, wand_noise_px=lab.wand_noise_px)
+        calibration_rms = None
+    else:
+        calibration = perturb_rig(rig, reference, calibration_error, rng=rng_calibration)
+        coefs_written = np.stack([camera_to_dlt(c, origin="top-left", index_base=1)
+                                  for c in calibration.rig.cameras])
+        wand_residual, calibration_rms = None, calibration.rms_px
     uv = rig.project(reference)                                  # (frame, camera, marker, 2)
-    calibration = perturb_rig(rig, reference, calibration_error, rng=rng_calibration)
-    uv = uv + rng_noise.normal(scale=NOISE_PX, size=uv.shape)
+    if lab.occlusion_deg is not None:
+        seen = facing_visibility(reference, names, rig.centers, angle_deg=lab.occlusion_deg)
+        uv = np.where(seen[..., None], uv, np.nan)
+    uv = uv + rng_noise.normal(scale=lab.noise_px, size=uv.shape)
+    moved = np.zeros(uv.shape[:-1], bool)
+    if lab.misclick_rate:
+        uv, moved = misclick(uv, lab.misclick_rate, lab.misclick_px, rng_click)
     available = np.all(np.isfinite(uv), axis=-1)
     hidden = hide_runs(available, rng=rng_hide)
     uv_kept = np.where(hidden[..., None], np.nan, uv)
@@ -446,29 +750,57 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
     # DLTdv8's convention (origin top-left, first pixel centre 1) for points and coefficients
     # alike, hence --origin top-left below (the command's default is DLTdv 5-7's bottom-left)
     write_dltdv_points(points, names, uv_kept, origin="top-left", index_base=1)
-    write_dlt_coefficients(coefs, np.stack([camera_to_dlt(c, origin="top-left", index_base=1)
-                                            for c in calibration.rig.cameras]))
+    write_dlt_coefficients(coefs, coefs_written)
     _write_marker_map(mapfile, mapping)
 
     # the baseline reads the files back, as the CLI does, and triangulates frame by frame
-    rec = load_dltdv_recording(points, coefs, origin="top-left", size=IMAGE_SIZE)
+    rec = load_dltdv_recording(points, coefs, origin="top-left", size=lab.image_size)
     obs = rec.observations["uv"].transpose("frame", "camera", "marker", "uv_axis").values
     tri = triangulate(rec.rig, obs)
     views = np.isfinite(obs).all(-1).sum(axis=1)
     scored = hidden_points(hidden, reference)
     masks = _masks(scored, views, tri)
+    # the lab's own reference: its DLT triangulation of every click before any was hidden,
+    # which shares the calibration's error and the clicks' (DLTdv's dltres is its residual)
+    lab_fit = dlt_triangulate(coefs_written, pixels_from_opencv(uv, origin="top-left",
+                                                                index_base=1))
+    lab_xyz = lab_fit.xyz
+    lab_masks = _masks(hidden_points(hidden, lab_xyz), views, tri)
+    n_views_all = available.sum(axis=1)
     result = {
         "frames": n_frame, "markers": names,
-        "calibration_error_px": calibration.rms_px,
+        "calibration_error_px": calibration_rms,
         "observations_2d": int(available.sum()), "hidden_2d": int(hidden.sum()),
         "hidden_fraction": float(hidden.sum() / available.sum()),
         "hidden_points": int(scored.sum()), "fully_hidden_points": int(masks["fully_hidden"].sum()),
+        "conditions": {
+            "noise_px": lab.noise_px, "misclick_rate": lab.misclick_rate,
+            "misclicks": int(moved.sum()), "occlusion_deg": lab.occlusion_deg,
+            # of the (frame, camera, marker) with a true 3D point, how many the cameras see
+            "seen_2d_fraction": float(available.sum() / max(
+                np.isfinite(reference).all(-1).sum() * len(rig), 1)),
+            "points_with_2_views_fraction": float(
+                (n_views_all >= 2).sum() / max(np.isfinite(reference).all(-1).sum(), 1)),
+            "distortion_k1": lab.distortion_k1,
+            "wand_residual_px": None if wand_residual is None else {
+                "median": float(np.median(wand_residual)),
+                "p95": float(np.percentile(wand_residual, 95))},
+            "dltres_px": {"median": float(np.nanmedian(lab_fit.residual)),
+                          "p95": float(np.nanpercentile(lab_fit.residual, 95))},
+        },
         "triangulation": {"coverage": coverage(tri, reference),
-                          **{k: score_points(tri, reference, m, names) for k, m in masks.items()}},
+                          **{k: score_points(tri, reference, m, names) for k, m in masks.items()},
+                          "vs_lab": _scores(tri, lab_xyz, lab_masks, names)},
+        "lab_reference": {"points": int(np.isfinite(lab_xyz).all(-1).sum()),
+                          "hidden_points": int(lab_masks["hidden"].sum()),
+                          "fully_hidden_points": int(lab_masks["fully_hidden"].sum()),
+                          "error_vs_truth_mm": score_points(
+                              lab_xyz, reference, np.isfinite(lab_xyz).all(-1),
+                              names)["overall"]},
     }
     markers = [_model_name(mapping[n]) for n in names]
     base = ["--points", points, "--calibration", coefs, "--marker-map", mapfile, "--fps",
-            BROWN_FPS, "--origin", "top-left", "--size", *IMAGE_SIZE, *track_args]
+            BROWN_FPS, "--origin", "top-left", "--size", *lab.image_size, *track_args]
     distances = marker_distances(reference, names, bones or {})
     default = batbench.model.load("bat52")
     if bones:
@@ -480,7 +812,8 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
     for variant in ("filtered", "smoothed") if smooth else ("filtered",):
         extra = ["--smooth"] if variant == "smoothed" else []
         run = run_track([*base, *extra], workdir / f"{variant}.nc", timeout=timeout)
-        row, lengths = _tracker_rows(run, markers, reference, masks, n_frame, names)
+        row, lengths = _tracker_rows(run, markers, reference, masks, n_frame, names,
+                                     vs_lab=(lab_xyz, lab_masks))
         if run.status == "ok" and bones:
             row["bone_lengths"] = _bone_rows(lengths, distances, default)
         result[f"tracker_{variant}"] = row
@@ -488,7 +821,7 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
 
 
 def control_flight(seed, *, frames=None, smooth=True, track_args=(), workdir, timeout=1800.0,
-                   calibration_error=0.0):
+                   calibration_error=0.0, lab=KIND):
     """The bundled simulated sample's true markers through the same chain: a positive control.
 
     All 32 ``bat52`` markers of ``data_samples/sample_flight/truth.nc``, mapped one to one
@@ -508,7 +841,7 @@ def control_flight(seed, *, frames=None, smooth=True, track_args=(), workdir, ti
     result.update(markers_through_rig(
         reference, {n: n for n in names}, np.random.default_rng([seed, 2, 0]),
         smooth=smooth, track_args=track_args, workdir=workdir, timeout=timeout,
-        calibration_error=calibration_error))
+        calibration_error=calibration_error, lab=lab))
     return result
 
 
@@ -603,16 +936,35 @@ def _print(results):
                   f"{r['hidden_2d']}/{r['observations_2d']} 2D hidden "
                   f"({r['hidden_fraction']:.1%}), {r['hidden_points']} hidden points "
                   f"({r['fully_hidden_points']} with < 2 views left)")
+            cond = r.get("conditions")
+            if cond:
+                wand = cond["wand_residual_px"]
+                print(f"  conditions: noise {cond['noise_px']} px, {cond['misclicks']} "
+                      f"mis-clicks, occlusion {cond['occlusion_deg']} deg "
+                      f"({cond['seen_2d_fraction']:.1%} of 2D seen, "
+                      f"{cond['points_with_2_views_fraction']:.1%} of points in >= 2 views), "
+                      + (f"DLT on the wand {wand['median']:.2f} / {wand['p95']:.2f} px "
+                         "(median / p95), " if wand else "")
+                      + f"DLTdv residual {cond['dltres_px']['median']:.2f} / "
+                      f"{cond['dltres_px']['p95']:.2f} px")
+                lr = r["lab_reference"]
+                err = lr["error_vs_truth_mm"]
+                print(f"  lab reference: {lr['points']} points ({err['median_mm']:.2f} / "
+                      f"{err['p95_mm']:.2f} mm from the truth), {lr['hidden_points']} hidden "
+                      f"({lr['fully_hidden_points']} with < 2 views left)")
             methods = [("triangulation", r["triangulation"])] + [
                 (k, r[k]) for k in ("tracker_filtered", "tracker_smoothed") if k in r]
             for name, m in methods:
                 if m.get("status", "ok") != "ok":
                     print(f"  {name:17s} FAILED ({m['message']})")
                     continue
-                print(f"  {name:17s} coverage {m['coverage']:.1%} | hidden: "
-                      f"{_fmt(m['hidden']['overall'])} | fully hidden: "
-                      f"{_fmt(m['fully_hidden']['overall'])} | hidden where triangulation "
-                      f"has them: {_fmt(m['triangulated']['overall'])}")
+                for ref, sc in (("truth", m), ("lab", m.get("vs_lab"))):
+                    if sc is None:
+                        continue
+                    print(f"  {name:17s} vs {ref:5s} coverage {sc['coverage']:.1%} | hidden: "
+                          f"{_fmt(sc['hidden']['overall'])} | fully hidden: "
+                          f"{_fmt(sc['fully_hidden']['overall'])} | hidden where "
+                          f"triangulation has them: {_fmt(sc['triangulated']['overall'])}")
             for seg, b in r.get("bone_lengths_data", {}).items():
                 print(f"  data {seg:14s} {b['mean_m'] * 1000:5.1f} +- {b['sd_m'] * 1000:4.1f} mm "
                       f"(bat52 default {b['model_default_m'] * 1000:.1f} mm)")
@@ -650,8 +1002,34 @@ def main(argv=None):
     parser.add_argument("--calibration-error", type=float, default=0.0, metavar="PX",
                         help="brown/control: the DLT written is this many px RMS off the rig "
                              "that projected (real easyWand calibrations: 1-2 px median)")
+    parser.add_argument("--marker-set", choices=["default", "issue"], default="default",
+                        help="brown: issue = only shoulder, elbow, wrist, wingtip, 5th-digit "
+                             "tip, ankle, sternum and lumbar (the independent check's kind)")
+    parser.add_argument("--lab", action="store_true",
+                        help="brown/control: lab-like recording (the protocol): occlusion by "
+                             "the wing, lenses with radial distortion and a DLT fitted to a "
+                             "wand, 1 px digitising noise, 2%% mis-clicks")
+    parser.add_argument("--occlusion-deg", type=float, default=None, metavar="DEG",
+                        help=f"the occlusion rule's angle (--lab: {LAB_OCCLUSION_DEG})")
+    parser.add_argument("--distortion", type=float, default=None, metavar="K1",
+                        help=f"radial distortion k1 of the lenses (--lab: {LAB_K1}; 0: none)")
+    parser.add_argument("--noise-px", type=float, default=None, metavar="PX",
+                        help=f"digitising noise (default {NOISE_PX}, --lab {LAB_NOISE_PX})")
+    parser.add_argument("--misclick-rate", type=float, default=None, metavar="F",
+                        help=f"fraction of mis-clicks (--lab: {LAB_MISCLICK_RATE})")
+    parser.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("W", "H"),
+                        help=f"the cameras' images (default {IMAGE_SIZE[0]} {IMAGE_SIZE[1]}, "
+                             f"--lab {LAB_IMAGE_SIZE[0]} {LAB_IMAGE_SIZE[1]})")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    lab = LabConditions() if args.lab else KIND
+    overrides = {"occlusion_deg": args.occlusion_deg, "distortion_k1": args.distortion,
+                 "noise_px": args.noise_px, "misclick_rate": args.misclick_rate,
+                 "image_size": None if args.image_size is None else tuple(args.image_size)}
+    lab = replace(lab, **{k: v for k, v in overrides.items() if v is not None})
+    if lab.distortion_k1 and args.calibration_error:
+        parser.error("--calibration-error perturbs an exact DLT; with --lab or --distortion "
+                     "the DLT is fitted to a wand already: give one of the two")
     if args.fast:
         args.flights, args.frames, args.no_smooth = args.flights[:1], args.frames or 150, True
     if not args.realdata.is_dir():
@@ -661,9 +1039,10 @@ def main(argv=None):
               "track_args": track_args, "timeout": args.timeout}
     results = {"protocol": {
         "hide_fraction": HIDE_FRACTION, "run_frames": list(RUN_FRAMES),
-        "brown_noise_px": NOISE_PX, "brown_image_size": list(IMAGE_SIZE),
+        "brown_noise_px": NOISE_PX, "brown_image_size": list(lab.image_size),
         "brown_fps": BROWN_FPS, "track_args": track_args,
         "brown_calibration_error_px": args.calibration_error,
+        "brown_marker_set": args.marker_set, "lab_conditions": asdict(lab),
         "hidden_point": "(frame, marker) with >= 1 hidden view and a finite reference",
         "recovered": "a finite 3D estimate at a hidden point"}}
     with tempfile.TemporaryDirectory() as tmp:
@@ -671,7 +1050,8 @@ def main(argv=None):
         if "brown" in args.parts:
             results["brown_bat_3d"] = [
                 brown_flight(f, s, frames=args.frames, workdir=root / f"brown_{f}_{s}",
-                             calibration_error=args.calibration_error, **common)
+                             calibration_error=args.calibration_error,
+                             marker_set=args.marker_set, lab=lab, **common)
                 for s in args.seeds for f in args.flights]
         if "starling" in args.parts:
             results["starling"] = [starling(s, workdir=root / f"starling_{s}", **common)
@@ -681,7 +1061,7 @@ def main(argv=None):
             results["control"] = [control_flight(s, frames=args.frames,
                                                  workdir=root / f"control_{s}",
                                                  calibration_error=args.calibration_error,
-                                                 **common)
+                                                 lab=lab, **common)
                                   for s in args.seeds]
     if args.json:
         print(json.dumps(results))

@@ -233,3 +233,88 @@ def test_the_chain_works_where_the_tracker_can_start(real_data, capsys):
     assert hidden["recovered"] == 1.0 and hidden["median_mm"] < 1.0, hidden
     assert track["fully_hidden"]["overall"]["recovered"] == 1.0
     assert row["triangulation"]["fully_hidden"]["overall"]["recovered"] == 0.0
+
+
+# ------------------------------------------------------------------------------ lab-like options
+def test_the_wing_hides_its_markers_from_the_cameras_on_its_other_side(real_data):
+    """Synthetic truth: a wing that flaps about the body's long axis, one camera above and
+    one below; the dorsal markers are hidden from below on the downstroke's far side, the
+    ventral ankle and chest from above, and a wider angle hides less."""
+    t = np.linspace(0, 2 * np.pi, 40)
+    flap = 0.9 * np.sin(t)                     # wing elevation about the x axis, rad
+    span = np.stack([np.zeros_like(t), -np.cos(flap), np.sin(flap)], axis=1)   # (F, 3)
+    forward = np.array([1.0, 0.0, 0.0])
+    xyz = np.stack([0.0 * span, 0.05 * forward + 0.1 * span, 0.25 * span - 0.03 * forward,
+                    0.15 * span - 0.08 * forward, np.broadcast_to([0.0, 0.0, -0.02],
+                                                                   span.shape)], axis=1)
+    names = ["shdR", "wstR", "t3R", "ankR", "str"]
+    centres = np.array([[0.0, -0.1, 2.0], [0.0, -0.1, -2.0]])
+    seen = real_data.facing_visibility(xyz, names, centres, angle_deg=10)
+    assert seen.shape == (40, 2, 5)
+    # the wing's dorsal markers: seen from above at every phase here (|flap| < 80 deg) and
+    # never from below; the ankle (ventral) the other way round; the chest from below only
+    assert seen[:, 0, :3].all() and not seen[:, 1, :3].any()
+    assert not seen[:, 0, 3].any() and seen[:, 1, 3].all()
+    assert not seen[:, 0, 4].any() and seen[:, 1, 4].all()
+    # a camera level with the body, off to the right: sees the wingtip's dorsal side only
+    # while the wing is below the horizontal, at some phases of the wingbeat, not all
+    side = real_data.facing_visibility(xyz, names, np.array([[0.0, -3.0, 0.0]]), angle_deg=5)
+    assert 0 < side[:, 0, 2].sum() < 40
+    wider = real_data.facing_visibility(xyz, names, np.array([[0.0, -3.0, 0.0]]), angle_deg=40)
+    assert (wider >= side).all() and wider.sum() > side.sum()
+    assert real_data.facing_visibility(xyz, names, centres, angle_deg=90).all()
+
+
+def test_a_wand_calibrated_dlt_leaves_the_distortion_as_residuals(real_data):
+    rng = np.random.default_rng(4)
+    xyz = rng.uniform(-0.15, 0.15, size=(50, 4, 3)) + [0.0, 0.0, 1.0]
+    rig = corridor_rig(xyz, n_camera=4, size=real_data.IMAGE_SIZE, rng=1)
+    medians = []
+    for k1 in (0.0, -0.1, -0.3):
+        lens, coefs, resid = real_data.lab_dlt(rig, xyz, distortion_k1=k1, wand_noise_px=0.0,
+                                               rng=np.random.default_rng(2))
+        assert coefs.shape == (4, 11) and len(lens) == 4
+        assert np.all((np.abs(lens.dist8[:, :4]) > 0) == (k1 != 0))
+        # the whole flight stays in every distorting camera's image
+        assert lens.in_image(lens.project(xyz)).all()
+        medians.append(float(np.median(resid)))
+    assert medians[0] < 1e-6 < medians[1] < medians[2], medians
+
+
+def test_misclicks_move_the_stated_fraction_by_the_stated_distance(real_data):
+    uv = np.zeros((200, 4, 10, 2))
+    uv[:20] = np.nan
+    out, moved = real_data.misclick(uv, 0.05, (3.0, 15.0), np.random.default_rng(0))
+    assert not moved[:20].any() and np.isnan(out[:20]).all()
+    assert moved.sum() == pytest.approx(0.05 * 180 * 40, rel=0.15)
+    d = np.linalg.norm(out - uv, axis=-1)
+    assert np.all((d[moved] >= 3.0) & (d[moved] <= 15.0)) and np.all(d[~moved & ~np.isnan(d)]
+                                                                      == 0)
+
+
+def test_short_lab_like_run_with_the_issues_markers(real_data, realdata_dir, capsys):
+    """A short slice of Brown flight 01, lab-like and with the issue's 8 markers, end to end:
+    the conditions are those stated, and the lab's reference and its scores are there."""
+    report = real_data.main(["--fast", "--frames", "80", "--realdata", str(realdata_dir),
+                             "--parts", "brown", "--lab", "--marker-set", "issue", "--json"])
+    capsys.readouterr()
+    (row,) = report["brown_bat_3d"]
+    assert row["markers"] == list(real_data.ISSUE_LANDMARKS)
+    cond = row["conditions"]
+    assert cond["noise_px"] == 1.0 and cond["misclicks"] > 0
+    assert cond["occlusion_deg"] == real_data.LAB_OCCLUSION_DEG
+    # the occlusion hides a share of the 2D, and the DLT does not fit the lenses exactly
+    assert 0.5 < cond["seen_2d_fraction"] < 0.95
+    assert cond["wand_residual_px"]["median"] > 0.3
+    assert cond["dltres_px"]["p95"] > cond["dltres_px"]["median"] > 0.5
+    lab = row["lab_reference"]
+    assert 0 < lab["fully_hidden_points"] < lab["hidden_points"] <= row["hidden_points"]
+    # the lab's triangulation is the per-frame triangulation where nothing was hidden: the
+    # baseline recovers none of the fully hidden points and all the others
+    tri = row["triangulation"]["vs_lab"]
+    assert tri["fully_hidden"]["overall"]["recovered"] == 0.0
+    assert tri["triangulated"]["overall"]["recovered"] == 1.0
+    assert 0.5 < tri["hidden"]["overall"]["recovered"] < 1.0
+    track = row["tracker_filtered"]
+    assert track["status"] == "ok", track["message"]
+    assert np.isfinite(track["vs_lab"]["hidden"]["overall"]["median_mm"])
