@@ -317,6 +317,50 @@ def test_traces_follow_the_track_and_a_trace_click_jumps(seq):
     assert reused >= 2
 
 
+def test_stepping_on_sets_each_new_frame_in_the_traces_like_a_whole_update(seq):
+    """``next()`` onto the frame to track adds that frame to the traces (AngleTraces.set_frame,
+    not a re-read of the whole track): the lines and bands are those a whole update with the
+    track draws, and the limits hold the data."""
+    from matplotlib.figure import Figure
+
+    from batbench.viz import AngleTraces
+
+    wb = Workbench(seq, mode="markers", autosave=False)
+    wb.fit()
+    wb.track(3)
+    n_update = []
+    real_update = wb.traces.update
+    wb.traces.update = lambda *a, **k: (n_update.append(1), real_update(*a, **k))
+    for _ in range(12):
+        wb.next()
+    assert wb.tracker.frame == 15 and n_update == []          # no whole update on the way
+    oracle = AngleTraces(Figure().subplots(len(wb.angles), 1, squeeze=False)[:, 0], wb.angles)
+    ds = wb.ds
+    oracle.update(1e3 * ds.time.values, ds.joint_angle.sel(angle=list(wb.angles)).values,
+                  ds.joint_angle_std.sel(angle=list(wb.angles)).values)
+    for k in range(len(wb.angles)):
+        np.testing.assert_array_equal(wb.traces.lines[k].get_xydata(),
+                                      oracle.lines[k].get_xydata())
+        band = wb.traces.bands[k].get_paths()[0].vertices
+        np.testing.assert_array_equal(band, oracle.bands[k].get_paths()[0].vertices)
+        y0, y1 = wb.traces.axes[k].get_ylim()
+        assert y0 <= band[:, 1].min() and band[:, 1].max() <= y1
+    # the shown traces are drawn from them: the same pixels as a whole redraw of the panels
+    wb.traces_cursor.set_visible(False)
+    wb.traces_figure.canvas.draw()
+    shown = np.asarray(wb.traces_figure.canvas.buffer_rgba()).copy()
+    src = wb.traces.axes[0].figure
+    src.canvas.draw()
+    np.testing.assert_array_equal(shown, np.asarray(src.canvas.buffer_rgba()))
+    # a tracker stepped behind the workbench's back: the next step reads the whole track
+    wb.tracker.step()
+    wb.goto(17)
+    assert n_update == [1]
+    np.testing.assert_array_equal(
+        wb.traces.lines[0].get_ydata(),
+        wb.ds.joint_angle.sel(angle=wb.angles[0]).values)
+
+
 def test_next_tracks_the_next_frame_like_step(seq):
     wb = Workbench(seq, mode="markers", autosave=False)
     wb.fit()

@@ -11,8 +11,10 @@ import matplotlib
 matplotlib.use("Agg")
 
 import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from batbench.errors import InputError  # noqa: E402
 from batbench.model import load  # noqa: E402
 from batbench.viz import (  # noqa: E402
     AngleTraces,
@@ -98,6 +100,36 @@ def test_angle_traces_band_and_cursor():
     assert band[:, 0].max() == 6.0
     tr.set_cursor(4.0)
     assert list(tr.cursors[1].get_xdata()) == [4.0, 4.0]
+
+
+def test_angle_traces_set_frame_equals_update_and_min_span_widens_the_limits():
+    t = np.arange(30.0)
+    mean = np.stack([5 * np.sin(t / 4), np.cos(t)], -1)
+    std = np.full_like(mean, 0.5)
+    part = mean.copy()
+    part[20:] = np.nan
+    one = AngleTraces(Figure().subplots(2, 1)[:], ["left_elbow_flexion", "right_knee_flexion"],
+                      min_span=[40.0, np.nan])
+    with pytest.raises(InputError, match="update"):
+        one.set_frame(0, mean[0], std[0])
+    one.update(t, part, std)
+    for i in range(20, 30):                               # frames added one at a time
+        one.set_frame(i, mean[i], std[i])
+    whole = AngleTraces(Figure().subplots(2, 1)[:], ["left_elbow_flexion", "right_knee_flexion"],
+                        min_span=[40.0, np.nan])
+    whole.update(t, mean, std)
+    for k in range(2):
+        np.testing.assert_array_equal(one.lines[k].get_xydata(), whole.lines[k].get_xydata())
+        np.testing.assert_array_equal(one.bands[k].get_paths()[0].vertices,
+                                      whole.bands[k].get_paths()[0].vertices)
+    # 40 degrees and a quarter on each side, centred on the data; NaN: the data's own range
+    lo, hi = mean[:, 0] - 1.0, mean[:, 0] + 1.0
+    y0, y1 = whole.axes[0].get_ylim()
+    assert y1 - y0 == pytest.approx(1.5 * 40.0)
+    assert 0.5 * (y0 + y1) == pytest.approx(0.5 * (lo.min() + hi.max()))
+    y0, y1 = whole.axes[1].get_ylim()
+    span = (mean[:, 1] + 1).max() - (mean[:, 1] - 1).min()
+    assert y1 - y0 == pytest.approx(1.5 * span)
 
 
 def _screen_image_canvas(image, size_px, xlim=None, ylim=None):

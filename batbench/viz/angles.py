@@ -209,6 +209,11 @@ class AngleTraces:
     angles : sequence of str
         Angle names (``track.angle``).
     n_sigma : float
+    min_span : (n_angle,) array_like or float, optional
+        Degrees: the least data range a panel's y limits are made for (NaN or 0: none), e.g.
+        what the joint typically sweeps, so that traces growing frame by frame do not move
+        the limits at every few frames. The limits are the data's range (or this, centred
+        on the data, when wider) and a quarter of it on each side.
 
     Notes
     -----
@@ -218,10 +223,12 @@ class AngleTraces:
     the data on it, and get the same pixels as a whole redraw.
     """
 
-    def __init__(self, axes, angles, *, n_sigma: float = 2.0):
+    def __init__(self, axes, angles, *, n_sigma: float = 2.0, min_span=None):
         self.axes, self.angles, self.n_sigma = list(axes), [str(a) for a in angles], n_sigma
         if len(self.axes) < len(self.angles):
             raise InputError(f"{len(self.angles)} angles need as many axes")
+        self.min_span = np.zeros(len(self.angles)) if min_span is None else \
+            np.nan_to_num(np.broadcast_to(np.asarray(min_span, float), (len(self.angles),)))
         self.lines, self.bands, self.cursors, self.smoothed = [], [], [], []
         for ax, name in zip(self.axes, self.angles, strict=False):
             color = SIDE_COLORS[side_of(name)]
@@ -232,13 +239,19 @@ class AngleTraces:
                                       label="filtered")[0])
             self.smoothed.append(ax.plot([], [], color="black", linewidth=0.9, zorder=2.8,
                                          label="smoothed")[0])
-            self.cursors.append(ax.axvline(np.nan, color="0.3", linewidth=0.8, zorder=2.9))
-            ax.set_title(pretty_angle(name), fontsize=9)
+            self.cursors.append(ax.axvline(np.nan, color="0.3", linewidth=0.8, zorder=2.9,
+                                           visible=False))
+            # the title's and the (empty) y label's places given, not worked out at each
+            # draw from the tick labels' extents (a whole redraw of three panels 100 -> 55
+            # ms); the title is where matplotlib puts it (nothing above the axes)
+            ax.set_title(pretty_angle(name), fontsize=9, y=1.0)
             ax.tick_params(labelsize=7)
             ax.grid(True, linewidth=0.4, alpha=0.5)
+            ax.yaxis.set_label_coords(-0.1, 0.5)
         if self.axes:
             self.axes[-1].set_xlabel("time (ms)", fontsize=8)
         self._ylim_set = [False] * len(self.angles)
+        self._data = None          # (t, mean, std, smoothed) of the last update()
 
     @property
     def data_artists(self) -> list:
@@ -249,9 +262,35 @@ class AngleTraces:
         """New estimates: ``mean``, ``std`` ``(n_frame, n_angle)`` degrees; NaN = untracked.
 
         ``smoothed`` ``(n_frame, n_angle)`` degrees, optional: drawn as a thin black line.
+        The arrays are kept (copied), so :meth:`set_frame` can change one frame of them.
         """
-        t = np.asarray(times_ms, float)
-        mean, std = np.asarray(mean, float), np.asarray(std, float)
+        t = np.array(times_ms, float)
+        mean, std = np.array(mean, float), np.array(std, float)
+        sm = (np.full((t.size, len(self.angles)), np.nan) if smoothed is None
+              else np.array(smoothed, float))
+        self._data = (t, mean, std, sm)
+        self._draw_data(set_xlim=True)
+
+    def set_frame(self, index: int, mean, std) -> None:
+        """One frame's new estimates (the frame just tracked): the artists become those
+        :meth:`update` makes of the kept arrays with row ``index`` replaced.
+
+        Parameters
+        ----------
+        index : int
+            Row of the arrays given to :meth:`update` (which must have been called).
+        mean, std : (n_angle,) array_like
+            Degrees.
+        """
+        if getattr(self, "_data", None) is None:
+            raise InputError("AngleTraces.set_frame needs the whole traces first: update()")
+        t, m, s, _ = self._data
+        m[index], s[index] = mean, std
+        # the time axis and its limits are those of update(): only the data change
+        self._draw_data(set_xlim=False)
+
+    def _draw_data(self, *, set_xlim: bool) -> None:
+        t, mean, std, smoothed = self._data
         for k, ax in enumerate(self.axes[:len(self.angles)]):
             m, s = mean[:, k], std[:, k]
             self.lines[k].set_data(t, m)
@@ -263,23 +302,25 @@ class AngleTraces:
                 self.bands[k].set_verts([poly])
                 need = float(lo.min()), float(hi.max())
                 y0, y1 = ax.get_ylim()
-                span = max(need[1] - need[0], 1.0)
+                span = max(need[1] - need[0], self.min_span[k], 1.0)
                 # keep the limits while the data fit in them and fill more than half of
                 # them: a re-track or a new frame then changes the data artists only
                 if not (self._ylim_set[k] and y0 <= need[0] and need[1] <= y1 and
                         y1 - y0 <= 2 * span):
-                    pad = 0.25 * span
-                    ax.set_ylim(need[0] - pad, need[1] + pad)
+                    half = 0.75 * span                  # the span and a quarter of it
+                    mid = 0.5 * (need[0] + need[1])
+                    ax.set_ylim(mid - half, mid + half)
                     self._ylim_set[k] = True
             else:
                 self.bands[k].set_verts([])
-            sm = (np.full_like(t, np.nan) if smoothed is None
-                  else np.asarray(smoothed, float)[:, k])
-            self.smoothed[k].set_data(t, sm)
-            if t.size:
+            self.smoothed[k].set_data(t, smoothed[:, k])
+            # an empty line costs a draw all the same
+            self.smoothed[k].set_visible(bool(np.isfinite(smoothed[:, k]).any()))
+            if set_xlim and t.size:
                 ax.set_xlim(float(np.nanmin(t)), float(np.nanmax(t)) + (t.size == 1))
 
     def set_cursor(self, time_ms) -> None:
-        """Move the cursor of every panel to ``time_ms``."""
+        """Move the cursor of every panel to ``time_ms`` (NaN: none)."""
         for c in self.cursors:
             c.set_xdata([time_ms, time_ms])
+            c.set_visible(bool(np.isfinite(time_ms)))

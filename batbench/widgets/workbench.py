@@ -29,9 +29,6 @@ from batbench.widgets.session import Click, Correction, Session, read_session, w
 __all__ = ["Workbench", "display_to_image", "image_to_display", "marker_state"]
 
 
-#: frames tracked by stepping on between two redraws of the traces' panels
-TRACE_EVERY = 10
-
 #: px of room left of each canvas for ipympl's toolbar (its buttons are 34 px wide in JupyterLab)
 TOOLBAR_GUTTER_PX = 38
 
@@ -382,11 +379,14 @@ class Workbench:
         t = self.tracker
         traces = False
         if self.fitted and f == t.frame + 1 and not self._tracked(f) and t.stage == "updated":
+            known = getattr(self, "_traces_tracked", None) == t.frame
             t.step()
-            # stepping on adds one point to each trace; redrawing the panels for it costs
-            # more than the rest of the step, so they catch up every TRACE_EVERY frames (and
-            # on any other action)
-            traces = f - getattr(self, "_traces_frame", -TRACE_EVERY) >= TRACE_EVERY
+            # stepping on adds one point to each trace: that point only, onto the traces
+            # as they were (all of them again if the tracker moved behind the workbench)
+            if known:
+                self._trace_step()
+            else:
+                traces = True
         self.frame = f
         self._render(traces=traces)
         self._say("")
@@ -1059,10 +1059,32 @@ class Workbench:
         # fixed margins: a layout engine re-measures every label on each draw (0.2 s)
         src.subplots_adjust(left=0.13, right=0.98, top=0.93, bottom=0.1 + 0.25 / n,
                             hspace=0.45)
-        self._traces = AngleTraces(axes, self._angles)
+        self._traces = AngleTraces(axes, self._angles, min_span=self._typical_spans())
         self._traces_backdrop = shown.add_artist(_Pixels(src, lambda: self._traces.data_artists))
         self._traces_cursor = shown.add_artist(LineCollection(
             [], colors="0.2", linewidths=1.0, transform=IdentityTransform(), zorder=3))
+
+    def _typical_spans(self):
+        """Degrees each traced angle typically sweeps in flight: twice its spread in the
+        tracker's pose prior (NaN without one), the least y range of its panel.
+
+        Stepping on adds a frame to the traces at every step, and a panel whose limits
+        change is drawn again whole, text and all (50-100 ms against 5 ms for its data): on
+        the sample, limits fitted to the first frames' few degrees moved 11 times in the
+        first 60 frames tracked, limits at least as wide as the joint's typical sweep
+        (bat52's elbow, wrist and knee flexion: 51, 64 and 21 degrees; the sample's sweep
+        42, 60 and 25) 3 times, none in the first 36.
+        """
+        prior = self.tracker.config.pose_prior
+        joints = list(self.model.joint_names)
+        spans = np.full(len(self._angles), np.nan)
+        if prior is None or not prior.per_dof:
+            return spans
+        _, std, _ = prior.arrays(joints)
+        for k, name in enumerate(self._angles):
+            if name in joints:
+                spans[k] = 2 * np.degrees(std[joints.index(name)])
+        return spans
 
     def _set_trace_cursor(self, t_ms):
         segments = []
@@ -1149,7 +1171,7 @@ class Workbench:
                                 smoothed=None if sm is None else
                                 sm["joint_angle"].sel(angle=names).values)
             self._traces_backdrop.stale_source = True
-            self._traces_frame = f
+            self._traces_tracked = self.tracker.frame
             self._last_cursor = None          # the axes limits may have moved
             self._dirty.add(self._traces_fig)
         if t_ms != getattr(self, "_last_cursor", None):
@@ -1166,6 +1188,19 @@ class Workbench:
                 self._picker.value = self.marker
         finally:
             self._updating = False
+
+    def _trace_step(self):
+        """The traces after one step of the tracker: the frame it tracked set in each, as
+        :meth:`AngleTraces.set_frame` (the same artists as a whole update of the traces,
+        without reading the whole track again)."""
+        t = self.tracker
+        i = self._index(t.frame)
+        cols = [list(self._live[schema.ANGLE].values).index(a) for a in self._angles]
+        self._traces.set_frame(i, self._at("joint_angle", i)[cols],
+                               self._at("joint_angle_std", i)[cols])
+        self._traces_backdrop.stale_source = True
+        self._traces_tracked = t.frame
+        self._dirty.add(self._traces_fig)
 
     def _epipolar(self, c, m):
         """Epipolar curves in camera ``c`` of marker ``m``'s clicks in the other cameras."""
