@@ -449,6 +449,13 @@ class CameraOverlay:
         self._last[key] = tuple(None if v is None else np.array(v, copy=True) for v in values)
         return True
 
+    def _show(self, name, data, setter) -> None:
+        """``artists[name].<setter>(data)``, the artist hidden while it has nothing to draw:
+        an empty collection costs a draw all the same (0.2-0.4 ms a collection, 9 a view)."""
+        art = self.artists[name]
+        getattr(art, setter)(data)
+        art.set_visible(len(data) > 0)
+
     def set_image(self, image) -> bool:
         """The camera frame ``(H, W)`` uint8 (or None: a blank gray image).
 
@@ -470,7 +477,7 @@ class CameraOverlay:
         uv = np.asarray(uv, dtype=float)
         seg = uv[self.links] if self.links.size else np.empty((0, 2, 2))
         ok = np.isfinite(seg).all(axis=(1, 2))
-        self.artists["skeleton"].set_segments(seg[ok])
+        self._show("skeleton", seg[ok], "set_segments")
         return True
 
     def set_prediction(self, uv, cov, visible) -> bool:
@@ -483,9 +490,9 @@ class CameraOverlay:
         polys = ellipse_polygons(np.where(usable[:, None], uv, 0.0),
                                  np.where(usable[:, None, None], cov, np.eye(2)),
                                  n_sigma=self.n_sigma, n_vertices=24)
-        self.artists["ellipses"].set_verts(polys[usable & visible])
-        self.artists["ellipses_outline"].set_verts(polys[usable & visible])
-        self.artists["ellipses_occluded"].set_verts(polys[usable & ~visible])
+        self._show("ellipses", polys[usable & visible], "set_verts")
+        self._show("ellipses_outline", polys[usable & visible], "set_verts")
+        self._show("ellipses_occluded", polys[usable & ~visible], "set_verts")
         return True
 
     def set_measurements(self, uv, source) -> bool:
@@ -504,7 +511,7 @@ class CameraOverlay:
         """Clicks and corrections of this frame ``(n, 2)`` px."""
         if not self._changed("clicks", uv):
             return False
-        self.artists["clicks"].set_offsets(np.asarray(uv, float).reshape(-1, 2))
+        self._show("clicks", np.asarray(uv, float).reshape(-1, 2), "set_offsets")
         return True
 
     def set_residuals(self, start, end) -> bool:
@@ -513,7 +520,7 @@ class CameraOverlay:
             return False
         seg = np.stack([np.asarray(start, float).reshape(-1, 2),
                         np.asarray(end, float).reshape(-1, 2)], axis=1)
-        self.artists["residuals"].set_segments(seg[np.isfinite(seg).all(axis=(1, 2))])
+        self._show("residuals", seg[np.isfinite(seg).all(axis=(1, 2))], "set_segments")
         return True
 
     def set_epipolar(self, curves) -> bool:
@@ -522,7 +529,7 @@ class CameraOverlay:
         key = np.concatenate(curves) if curves else np.empty((0, 2))
         if not self._changed("epipolar", key, np.array([len(c) for c in curves])):
             return False
-        self.artists["epipolar"].set_segments(curves)
+        self._show("epipolar", curves, "set_segments")
         return True
 
     def set_selected(self, uv) -> bool:
@@ -531,7 +538,7 @@ class CameraOverlay:
         uv = uv[np.isfinite(uv).all(-1)]
         if not self._changed("selected", uv):
             return False
-        self.artists["selected"].set_offsets(uv)
+        self._show("selected", uv, "set_offsets")
         return True
 
     def set_title(self, text: str) -> bool:

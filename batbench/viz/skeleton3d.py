@@ -433,8 +433,11 @@ class Skeleton3D:
             ax.add_collection3d(self.membranes, autolim=False)
         self.bones = Line3DCollection([], colors="0.15", linewidths=1.8, label="bones")
         ax.add_collection3d(self.bones, autolim=False)
-        self.markers = ax.scatter([], [], [], s=10, depthshade=False, label="markers")
         self._colors = _marker_colors(model)
+        # the markers' colours are fixed: set once (converting them took a tenth of an update)
+        self.markers = ax.scatter([], [], [], s=10, depthshade=False, label="markers")
+        self.markers.set_facecolors(self._colors)
+        self.markers.set_edgecolors(self._colors)
         # no panes, ticks or labels: they are most of a 3D draw (160 ms against 15 ms here)
         ax.set_axis_off()
         ax.view_init(elev=elev, azim=azim)
@@ -458,8 +461,6 @@ class Skeleton3D:
             self.membranes.set_verts(tris)
         # Path3DCollection keeps its 3D points here; set it like scatter() does
         self.markers._offsets3d = (xyz[:, 0], xyz[:, 1], xyz[:, 2])
-        self.markers.set_facecolors(self._colors)
-        self.markers.set_edgecolors(self._colors)
         pts = np.concatenate([bones.reshape(-1, 3), xyz])
         centre = 0.5 * (pts.min(0) + pts.max(0))
         half = 0.5 * np.max(pts.max(0) - pts.min(0)) * 1.05
