@@ -12,9 +12,10 @@ filter_dynamics`` (motion model), ``start`` (initialisation: the points, the fir
 ``measurement`` (h(x), gating, noise), ``noise_calibration`` (the data's noise matched to the
 filter), ``restart`` (divergence, re-initialisation), ``posterior`` (what a frame records),
 ``before_start`` (the frames before the start), ``smoothing`` (the RTS pass),
-``corrections`` and ``edits`` (a user's corrections with undo, clicks), ``calls`` (stepwise
-order, BLAS threads), ``record`` and ``track_dataset`` (storage, the Dataset), ``context``
-(the evidence protocol).
+``corrections`` and ``edits`` (a user's corrections with undo, clicks), ``readout`` (the
+track, its frames and posteriors, read), ``engine`` (constructors, a stoppable run, close),
+``calls`` (stepwise order, BLAS threads), ``record`` and ``track_dataset`` (storage, the
+Dataset), ``context`` (the evidence protocol).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ from batbench.tracker.context import frame_context
 from batbench.tracker.corrections import Corrections
 from batbench.tracker.dynamics import PoseConstraint, StateLayout, filter_dynamics, forget_rates
 from batbench.tracker.edits import UserEdits
+from batbench.tracker.engine import Interaction
 from batbench.tracker.initialize import fit_initial_pose
 from batbench.tracker.measurement import (
     MarkerEvidence,
@@ -71,7 +73,7 @@ from batbench.visibility import marker_visibility
 __all__ = ["Tracker", "TrackerStateError", "MarkerEvidence"]
 
 
-class Tracker(UserEdits, TrackReadout):
+class Tracker(UserEdits, TrackReadout, Interaction):
     """Track an articulated animal through a multi-camera sequence.
 
     Parameters
@@ -647,78 +649,3 @@ class Tracker(UserEdits, TrackReadout):
         if smoothed and self.smoothed is None:
             raise TrackerStateError("smooth() before saving the smoothed track")
         return save_track(self.smoothed if smoothed else self.ds, path)
-
-    # ------------------------------------------------------------------ the engine of interaction
-    # Added for the notebook workbench (issue 12): constructors, a cancellable run, corrections
-    # of any frame with undo, close(). They only call the stepwise methods above, in the order
-    # run() and correct() do, so the numbers are those of the plain API bit for bit.
-    @classmethod
-    def from_sequence(cls, sequence, *, model=None, config: TrackerConfig | None = None,
-                      mode=None, evidence=None) -> Tracker:
-        """A tracker of a sequence folder (a path) or an opened :class:`Sequence`.
-
-        Parameters
-        ----------
-        sequence : str, Path or Sequence
-        model : str or ArticulatedModel, optional
-            Default: the sequence's ``model`` entry.
-        mode : {"markers", "images", "auto"}, optional
-            ``"auto"``: images when the sequence has frames, else markers. Default markers.
-        """
-        if not hasattr(sequence, "rig"):
-            from batbench.io import open_sequence
-
-            sequence = open_sequence(sequence)
-        if mode == "auto":
-            mode = "images" if getattr(sequence, "has_frames", False) else "markers"
-        return cls(sequence, model=model or getattr(sequence, "model", "bat52"), config=config,
-                   mode=mode, evidence=evidence)
-
-    @classmethod
-    def from_observations(cls, observations, rig, *, fps=None, model="bat52",
-                          config: TrackerConfig | None = None, title=None) -> Tracker:
-        """A marker-mode tracker of an Observations Dataset without images.
-
-        Parameters
-        ----------
-        observations : xarray.Dataset
-            ``uv(frame, camera, marker, uv_axis)`` px (and optional ``sigma``, ``source``).
-        rig : CameraRig
-            Cameras in the observations' camera order.
-        fps : float, optional
-            Default: the observations' ``fps`` attribute.
-        """
-        fps = observations.attrs.get("fps") if fps is None else fps
-        if fps is None:
-            raise InputError("from_observations needs fps= (the observations have no 'fps' "
-                             "attribute)")
-        return cls(None, model=model, config=config, rig=rig, observations=observations,
-                   fps=fps, title=title)
-
-    def iter_run(self, stop=None):
-        """Track like :meth:`run`, one frame per iteration; stop iterating to cancel.
-
-        Yields
-        ------
-        int
-            The frame number just tracked. Closing the generator (``break``) leaves the tracker
-            at that frame, consistent; tracking can go on later from there.
-        """
-        if self._finish_cycle():
-            yield self.frame
-        last = self.n_frames if stop is None else self._frame_index(stop)
-        for _ in range(self._index + 1, last):
-            self.step()
-            yield self.frame
-
-    def close(self) -> None:
-        """Stop the evidence's image reader thread (it restarts on demand)."""
-        closer = getattr(self.evidence, "close", None)
-        if closer is not None:
-            closer()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
