@@ -64,6 +64,26 @@ def test_estimates_the_true_animal_within_its_uncertainty(mismatched):
     assert set(p.determined) >= {"humerus", "radius"}
 
 
+def test_few_markers_noise_is_the_noise_added(mismatched):
+    """One wing's landmarks, an ankle and two body markers (a lab's kind of set): most of a
+    frame's 45 joints are held by the prior, not fitted to the points, so they must not count
+    as fitted parameters in the noise estimate (they once made it 70 times too large)."""
+    seq, animal, q, _, _ = mismatched
+    names = ["right_shoulder", "right_elbow", "right_wrist", "right_d3_tip", "right_d5_tip",
+             "right_ankle", "body_front", "body_rear"]
+    keep = [MODEL.marker_names.index(n) for n in names]
+    rng = np.random.default_rng(5)
+    uv = seq.rig.project(animal.marker_positions(q)) + rng.normal(0, 1.0, (len(q), 4, 32, 2))
+    present = np.zeros(MODEL.n_marker, bool)
+    present[keep] = True
+    seen = seq.truth.visible.values[::4].astype(bool) & present
+    uv[~seen] = np.nan
+    mean, std = _prior()
+    p = personalise(MODEL, seq.rig, uv, np.where(seen, 1.0, np.nan), joint_prior_mean=mean,
+                    joint_prior_std=std, max_frames=30, available=present)
+    np.testing.assert_allclose(p.camera_sigma_px, 1.0, rtol=0.2)
+
+
 def test_animal_file_round_trip_and_reuse(mismatched, tmp_path):
     seq, animal, q, uv, p = mismatched
     path = write_animal(tmp_path / "bat.animal.toml", p.model, lengths_std=p.lengths_std,

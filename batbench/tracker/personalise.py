@@ -350,6 +350,26 @@ def _camera_noise(res_px, seen, keep_dof):
     return sigma
 
 
+def _kept_fraction(A, p_prior_std, n_glob, n_obs):
+    """The fraction of the residuals' degrees of freedom the fit leaves (residuals are smaller
+    than the noise by its square root): ``1 - fitted / n_obs``.
+
+    A frame's pose parameter held by its prior rather than by the points (a joint no marker
+    sees: most of bat52's 45 when a lab digitises one wing's eight landmarks) is not fitted
+    to the data and costs it no degree of freedom. So each frame counts the data's share of
+    its parameters, ``tr(A^-1 A_data) = n_pose - tr(A^-1 Lambda)`` (``A (K, n_pose, n_pose)``
+    the Gauss-Newton information with the prior's diagonal ``Lambda``): the effective number
+    of parameters of a ridge fit (Hastie, Tibshirani & Friedman 2009, eq. 3.50). Counting all
+    ``n_pose`` instead overstated the noise 70-fold with eight markers (120 frames x 51 pose
+    parameters against 5000 residuals). The shared parameters count in full; the fraction is
+    kept above 0.1.
+    """
+    prior = np.where(np.isfinite(p_prior_std), 1.0 / p_prior_std**2, 0.0)       # (n_pose,)
+    inv_diag = np.diagonal(np.linalg.inv(A), axis1=1, axis2=2)                  # (K, n_pose)
+    fitted = A.shape[0] * A.shape[1] - float(np.sum(inv_diag * prior)) + n_glob
+    return max(1.0 - fitted / max(n_obs, 1), 0.1)
+
+
 def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std, available,
                    offset_prior_std, free_offset_std, length_prior_rel_std, loss_scale,
                    messages, max_iterations=40) -> Personalisation:
@@ -437,7 +457,7 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     P, g, r, cost = solve(P, g)
     seen = np.isfinite(U).all(-1)
     n_obs = 2 * int(seen.sum())
-    keep_dof = 1.0 - (K * n_pose + n_glob) / max(n_obs, K * n_pose + n_glob + 1)
+    keep_dof = _kept_fraction(normal_equations(P, g, r)[0], p_prior_std, n_glob, n_obs)
     camera_sigma = _camera_noise(np.linalg.norm(r, axis=-1) * S, seen, keep_dof)
     if np.isfinite(camera_sigma).all():
         S = np.broadcast_to(camera_sigma[None, :, None], S.shape)
@@ -472,6 +492,7 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     pose_var = np.einsum("kig,gh,kih->ki", AiB, cov_g, AiB).mean(0)          # (n_pose,)
 
     # ---- each camera's noise about the fitted animal
+    keep_dof = _kept_fraction(A, p_prior_std, n_glob, n_obs)
     res_px = np.linalg.norm(r, axis=-1) * S                           # (K, C, M) px
     camera_sigma = _camera_noise(res_px, seen, keep_dof)
     rms = float(np.sqrt(np.mean(r[seen] ** 2)))
