@@ -78,14 +78,33 @@ def test_marker_mode_tracks_every_frame_accurately(tracked, sequence):
     np.testing.assert_allclose(np.linalg.norm(ds.q.values[:, 3:7], axis=1), 1, atol=1e-9)
 
 
-def test_occluded_markers_are_not_measured(tracked, sequence):
+def test_marker_mode_measures_every_observation_whatever_the_mesh(tracked, sequence):
+    """Marker mode: what was digitised is measured (or rejected by the gate, and counted),
+    even where the model's mesh predicts the marker hidden; what the truth hides is not in
+    the observations, so it is never measured."""
     tracker, _ = tracked
     ds = tracker.ds
     measured = ds.observed_uv.notnull().all("uv_axis").values[1:]
-    predicted_visible = ds.visible.values[1:].astype(bool)
-    assert not (measured & ~predicted_visible).any()
+    observed = sequence.observations.uv.notnull().all("uv_axis").transpose(
+        "frame", "camera", "marker").values[1:]
+    assert not (measured & ~observed).any()
+    assert (observed & ~measured).sum() == int(ds.n_rejected.values[1:].sum())
     truth_hidden = ~sequence.truth.visible.values[1:].astype(bool)
     assert truth_hidden.any() and not (measured & truth_hidden).any()
+    # a point the mesh hides, given as data (a lab's click), is used as it is
+    mesh_hides = truth_hidden & ~ds.visible.values[1:].astype(bool)
+    frame, cam, marker = (int(i[0]) for i in np.nonzero(mesh_hides[4:]))
+    frame += 5
+    truth_uv = sequence.rig[cam].project(
+        sequence.truth.marker_xyz.values[frame, marker][None])[0]
+    obs = sequence.observations.copy(deep=True)
+    obs.uv[frame, cam, marker] = truth_uv
+    obs.sigma[frame, cam, marker] = float(np.nanmedian(obs.sigma.values))
+    with_click = Tracker(sequence, observations=obs)
+    with_click.initialize()
+    with_click.run(stop=frame + 1, progress=False)
+    assert not with_click.ds.visible.values[frame, cam, marker]
+    np.testing.assert_allclose(with_click.ds.observed_uv.values[frame, cam, marker], truth_uv)
 
 
 def test_stepwise_calls_equal_run_and_order_is_checked(sequence, tracked):

@@ -355,7 +355,8 @@ class Tracker(UserEdits, TrackReadout, Interaction):
     def measure(self):
         """Collect the measurements of the predicted frame (marker mode: its observations).
 
-        Markers predicted hidden (mesh rays, image bounds) are not measured; measurements far
+        In image mode markers predicted hidden (mesh rays, image bounds) are not measured (in
+        marker mode every observation is measured: it was digitised); measurements far
         from their prediction (``config.outlier_gate``) are rejected and counted; user
         corrections of the frame replace observations and are never gated.
 
@@ -371,7 +372,11 @@ class Tracker(UserEdits, TrackReadout, Interaction):
         scale = self._arrays["noise_scale"][i] = self._noise_scale(i)
         sigma = sigma * scale            # the data's points; corrections come with their own
         visible = self._arrays["visible"][i].astype(bool)
-        if self.config.occlusion == "drop":
+        if self.config.occlusion == "drop" and self.evidence.name != "markers":
+            # image mode searches for a marker where the mesh shows it; in marker mode a point
+            # is data: digitised, it was seen, whatever the model's mesh predicts (a guess for
+            # an unrecorded wing, a body surface that a lab's custom markers sit on); the gate
+            # judges it
             uv[~visible] = np.nan
         self._arrays["n_rejected"][i] = gate_outliers(
             uv, sigma, self._arrays["predicted_uv"][i], self._arrays["predicted_uv_cov"][i],
