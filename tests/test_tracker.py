@@ -78,33 +78,36 @@ def test_marker_mode_tracks_every_frame_accurately(tracked, sequence):
     np.testing.assert_allclose(np.linalg.norm(ds.q.values[:, 3:7], axis=1), 1, atol=1e-9)
 
 
-def test_marker_mode_measures_every_observation_whatever_the_mesh(tracked, sequence):
-    """Marker mode: what was digitised is measured (or rejected by the gate, and counted),
-    even where the model's mesh predicts the marker hidden; what the truth hides is not in
-    the observations, so it is never measured."""
+def test_occluded_markers_are_not_measured(tracked, sequence):
     tracker, _ = tracked
     ds = tracker.ds
     measured = ds.observed_uv.notnull().all("uv_axis").values[1:]
-    observed = sequence.observations.uv.notnull().all("uv_axis").transpose(
-        "frame", "camera", "marker").values[1:]
-    assert not (measured & ~observed).any()
-    assert (observed & ~measured).sum() == int(ds.n_rejected.values[1:].sum())
+    predicted_visible = ds.visible.values[1:].astype(bool)
+    assert not (measured & ~predicted_visible).any()
     truth_hidden = ~sequence.truth.visible.values[1:].astype(bool)
     assert truth_hidden.any() and not (measured & truth_hidden).any()
-    # a point the mesh hides, given as data (a lab's click), is used as it is
-    mesh_hides = truth_hidden & ~ds.visible.values[1:].astype(bool)
-    frame, cam, marker = (int(i[0]) for i in np.nonzero(mesh_hides[4:]))
-    frame += 5
-    truth_uv = sequence.rig[cam].project(
-        sequence.truth.marker_xyz.values[frame, marker][None])[0]
-    obs = sequence.observations.copy(deep=True)
-    obs.uv[frame, cam, marker] = truth_uv
-    obs.sigma[frame, cam, marker] = float(np.nanmedian(obs.sigma.values))
-    with_click = Tracker(sequence, observations=obs)
-    with_click.initialize()
-    with_click.run(stop=frame + 1, progress=False)
-    assert not with_click.ds.visible.values[frame, cam, marker]
-    np.testing.assert_allclose(with_click.ds.observed_uv.values[frame, cam, marker], truth_uv)
+
+
+def test_a_custom_marker_the_mesh_hides_is_measured(sequence):
+    """A lab's custom marker sits on a surface the mesh only guesses at: one at the body's
+    centre is inside the body's mesh for every camera, and its digitised points are used."""
+    model = Tracker(sequence).model.with_custom_markers(
+        [("core", "body", [0.0, 0.0, 0.0])])
+    q = sequence.truth.q.values[:12]
+    uv_core = sequence.rig.project(model.marker_positions(q)[:, -1:])       # (F, C, 1, 2)
+    obs = sequence.observations.isel(frame=slice(0, 12))
+    core = obs.isel(marker=[0]).assign_coords(marker=["core"]).copy(deep=True)
+    core["uv"][:] = uv_core
+    core["sigma"][:] = float(np.nanmedian(obs.sigma.values))
+    both = xr.concat([obs, core], dim="marker")
+    tracker = Tracker(model=model, rig=sequence.rig, observations=both,
+                      fps=sequence.fps)
+    tracker.initialize(frame=0)
+    tracker.run(progress=False)
+    ds = tracker.ds
+    hidden = ~ds.visible.sel(marker="core").values[1:].astype(bool)
+    used = ds.observed_uv.sel(marker="core").notnull().all("uv_axis").values[1:]
+    assert hidden.mean() > 0.9 and used[hidden].mean() > 0.9
 
 
 def test_stepwise_calls_equal_run_and_order_is_checked(sequence, tracked):

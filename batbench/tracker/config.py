@@ -231,10 +231,9 @@ class TrackerConfig:
         Prior standard deviation of the velocities at initialisation: (body position m/s,
         quaternion 1/s, joint angles rad/s); joints the pose prior names take its rate spread.
     occlusion : {"drop", "keep"}
-        ``"drop"``: markers the mesh predicts hidden are not measured (paper §3.4), in image
-        mode; marker mode measures every observation whatever the mesh predicts (a point
-        digitised was seen, and the outlier gate judges it), and records the prediction in
-        ``visible``.
+        ``"drop"``: markers the mesh predicts hidden are not measured (paper §3.4); in marker
+        mode a custom marker's observations are measured whatever the mesh predicts (it sits
+        on a surface the mesh only guesses at; the outlier gate judges them).
     outlier_gate : float
         A measurement whose Mahalanobis distance to its prediction exceeds this (chi-square with
         2 dof, as a probability threshold ``1 - p``) is rejected and counted.

@@ -355,8 +355,8 @@ class Tracker(UserEdits, TrackReadout, Interaction):
     def measure(self):
         """Collect the measurements of the predicted frame (marker mode: its observations).
 
-        In image mode markers predicted hidden (mesh rays, image bounds) are not measured (in
-        marker mode every observation is measured: it was digitised); measurements far
+        Markers predicted hidden (mesh rays, image bounds) are not measured, but for a custom
+        marker's observations in marker mode (the mesh only guesses its surface); measurements far
         from their prediction (``config.outlier_gate``) are rejected and counted; user
         corrections of the frame replace observations and are never gated.
 
@@ -372,11 +372,12 @@ class Tracker(UserEdits, TrackReadout, Interaction):
         scale = self._arrays["noise_scale"][i] = self._noise_scale(i)
         sigma = sigma * scale            # the data's points; corrections come with their own
         visible = self._arrays["visible"][i].astype(bool)
-        if self.config.occlusion == "drop" and self.evidence.name != "markers":
-            # image mode searches for a marker where the mesh shows it; in marker mode a point
-            # is data: digitised, it was seen, whatever the model's mesh predicts (a guess for
-            # an unrecorded wing, a body surface that a lab's custom markers sit on); the gate
-            # judges it
+        if self.config.occlusion == "drop":
+            if self.evidence.name == "markers":
+                # a lab's custom markers sit on a body surface the mesh only guesses at: its
+                # prediction of their occlusion is no reason to drop what was digitised (the
+                # gate judges them); the model's own markers keep the mesh's drop
+                visible = visible | (np.arange(visible.shape[1]) >= len(self.model.marker_spec))
             uv[~visible] = np.nan
         self._arrays["n_rejected"][i] = gate_outliers(
             uv, sigma, self._arrays["predicted_uv"][i], self._arrays["predicted_uv_cov"][i],
