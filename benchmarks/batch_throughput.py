@@ -96,11 +96,15 @@ def kill_one_mid_flight(client, killed: dict, after: float = 2.0):
         time.sleep(0.1)
 
 
+#: ``batbench track``'s defaults for a sequence with observations, for every flight tracked
+OPTIONS = {"mode": "markers", "smooth": True}
+
+
 def warm_up(sequence, out_dir) -> float:
     """Track ``sequence`` once in this process (imports, JIT) and return the seconds it took."""
     t = time.perf_counter()
     result = track_many([{"name": "warm_up", "sequence": str(sequence)}], out_dir, workers=0,
-                        defaults={"mode": "markers", "smooth": True}, progress=False)
+                        defaults=OPTIONS, progress=False)
     assert not result.failed, result.table()
     return time.perf_counter() - t
 
@@ -128,10 +132,9 @@ def main(argv=None):
         simulate(tmp / "warm_up", SimulationConfig(n_frames=10, seed=499,
                                                     size=(args.size, args.size)), progress=False)
         flights = [{"name": n, "sequence": str(tmp / "seq" / n)} for n in names]
-        common = {"mode": "markers", "smooth": True}
         report["warm_up_s_serial"] = warm_up(tmp / "warm_up", tmp / "warm_serial")
         t, c = time.perf_counter(), cpu_seconds()
-        serial = track_many(flights, tmp / "serial", workers=0, defaults=common,
+        serial = track_many(flights, tmp / "serial", workers=0, defaults=OPTIONS,
                             progress=False)
         report["serial_s"] = time.perf_counter() - t
         report["serial_cpu_s"] = cpu_seconds() - c
@@ -146,7 +149,7 @@ def main(argv=None):
             sampler = MemorySampler(client)
             sampler.start()
             t, c = time.perf_counter(), workers_cpu_seconds(client)
-            par = track_many(flights, tmp / "parallel", client=client, defaults=common,
+            par = track_many(flights, tmp / "parallel", client=client, defaults=OPTIONS,
                              progress=False)
             report["parallel_s"] = time.perf_counter() - t
             after = workers_cpu_seconds(client)
@@ -157,7 +160,7 @@ def main(argv=None):
                                           daemon=True)
                 killer.start()
                 t = time.perf_counter()
-                kil = track_many(flights, tmp / "killed", client=client, defaults=common,
+                kil = track_many(flights, tmp / "killed", client=client, defaults=OPTIONS,
                                  progress=False)
                 report["killed_s"] = time.perf_counter() - t
                 killer.join(5)
