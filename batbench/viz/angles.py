@@ -282,7 +282,7 @@ class AngleTraces:
         mean, std : (n_angle,) array_like
             Degrees.
         """
-        if getattr(self, "_data", None) is None:
+        if self._data is None:
             raise InputError("AngleTraces.set_frame needs the whole traces first: update()")
         t, m, s, _ = self._data
         m[index], s[index] = mean, std
