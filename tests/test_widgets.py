@@ -185,10 +185,10 @@ def test_a_sequence_without_frames_opens_in_marker_mode(seq, tmp_path):
         shutil.copy(seq.path / name, folder / name)
     wb = Workbench(folder, autosave=tmp_path / "nf.json")
     assert "no frames" in wb.status and "marker mode" in wb.status
-    overlay = wb.overlays[0].artists
-    assert (overlay["image"].get_array() == 96).all()                   # a blank image
+    overlay = wb.overlays[0]
+    assert (overlay.artists["image"].get_array() == 96).all()           # a blank image
     obs = seq.observations.uv.sel(frame=0, camera="cam0").values
-    assert len(overlay["measurements"].get_offsets()) == np.isfinite(obs[:, 0]).sum()
+    assert len(overlay.layers["measurements"].data) == np.isfinite(obs[:, 0]).sum()
     assert wb.fit() is not None, wb.status                            # the file's clicks
     assert wb.track(5) == 5
     plain = Tracker.from_observations(seq.observations, seq.rig)
@@ -429,16 +429,16 @@ def test_epipolar_curves_pass_through_the_marker_in_the_other_cameras(seq):
     wb.select_marker("left_wrist")
     wb.click(0, true_uv(seq, 0, "cam0", "left_wrist"))
     for c in (1, 2, 3):
-        curves = wb.overlays[c].artists["epipolar"].get_segments()
+        curves = wb.overlays[c].layers["epipolar"].data
         assert len(curves) == 1                   # the one click, in camera 0
         target = true_uv(seq, 0, seq.rig.names[c], "left_wrist")
         # a polyline sampled every few px: its nearest vertex is within half a step of it
         pts = curves[0]
         step = np.median(np.linalg.norm(np.diff(pts, axis=0), axis=1))
         assert np.min(np.linalg.norm(pts - target, axis=1)) < 0.5 * step + 0.01
-    assert wb.overlays[0].artists["epipolar"].get_segments() == []
+    assert len(wb.overlays[0].layers["epipolar"].data) == 0
     wb.select_marker("body_front")                # curves are the selected marker's
-    assert all(ov.artists["epipolar"].get_segments() == [] for ov in wb.overlays)
+    assert all(len(ov.layers["epipolar"].data) == 0 for ov in wb.overlays)
 
 
 def test_stop_cancels_tracking_between_frames(seq):

@@ -56,16 +56,15 @@ def test_camera_overlay_updates_in_place():
     visible = np.arange(MODEL.n_marker) % 3 > 0
     assert ov.set_prediction(uv, cov, visible)
     assert not ov.set_prediction(uv, cov, visible)            # same data: nothing to redraw
-    got = [p.vertices[:-1] for p in ov.artists["ellipses"].get_paths()]
     want = ellipse_polygons(uv[visible], cov[visible], n_vertices=24)
-    np.testing.assert_allclose(np.array(got), want)
-    assert len(ov.artists["ellipses_occluded"].get_paths()) == (~visible).sum()
+    np.testing.assert_allclose(ov.layers["ellipses"].data, want)
+    assert len(ov.layers["ellipses_occluded"].data) == (~visible).sum()
     uv[3] = np.nan
     assert ov.set_model(uv)
     links = marker_links(MODEL)
-    assert len(ov.artists["skeleton"].get_segments()) == (~(links == 3).any(1)).sum()
+    assert len(ov.layers["skeleton"].data) == (~(links == 3).any(1)).sum()
     assert ov.set_measurements(uv, np.full(MODEL.n_marker, 4))
-    assert len(ov.artists["measurements"].get_offsets()) == MODEL.n_marker - 1
+    assert len(ov.layers["measurements"].data) == MODEL.n_marker - 1
     image = np.zeros((480, 640), np.uint8)
     assert ov.set_image(image) and not ov.set_image(image)
     assert ov.set_image(None) and (ov.artists["image"].get_array() == 96).all()
@@ -166,3 +165,76 @@ def test_screen_image_shows_area_means_and_zoomed_pixels():
     shown = _screen_image_canvas(image, (128, 96), (-8.5, 7.5), (11.5, -0.5))
     assert (shown[:, :64] == 255).all()
     np.testing.assert_array_equal(shown[:, 64:, 0], np.kron(image[:12, :8], np.ones((8, 8))))
+
+
+def test_dash_segments_cover_the_dash_fraction_of_each_polyline():
+    from batbench.viz.raster import dash_segments
+
+    rng = np.random.default_rng(3)
+    polylines = [rng.uniform(0, 200, (n, 2)) for n in (2, 5, 17)]
+    on, off = 4.0, 3.0
+    pieces = dash_segments(polylines, on, off, closed=True)
+    total = sum(np.hypot(*np.diff(np.concatenate([p, p[:1]]), axis=0).T).sum()
+                for p in polylines)
+    drawn = np.hypot(*(pieces[:, 1] - pieces[:, 0]).T).sum()
+    # each polyline starts a dash: at most one partial period off the exact fraction
+    assert abs(drawn - total * on / (on + off)) <= len(polylines) * on
+    # every piece lies along an edge of the polylines (collinear with one)
+    edges = np.concatenate([np.stack([p, np.roll(p, -1, 0)], 1) for p in polylines])
+    d = edges[:, 1] - edges[:, 0]
+    tol = 1e-6 * np.hypot(*d.T) ** 2 + 1e-9
+
+    def on_line(x):                      # x on the line of each edge (cross product ~ 0)
+        rel = x - edges[:, 0]
+        return np.abs(d[:, 0] * rel[:, 1] - d[:, 1] * rel[:, 0]) < tol
+
+    for a, b in pieces[::7]:
+        on_edge = on_line(a) & on_line(b)
+        assert on_edge.any()
+
+
+def test_overlay_layers_are_painted_where_their_image_pixels_are_shown():
+    """A measurement, a click and an ellipse land on the screen pixels under their image
+    coordinates, at the axes' transform, also when zoomed in (the layers follow the view)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import to_rgb
+
+    from batbench import schema
+    from batbench.viz._common import SOURCE_STYLE
+
+    fig = Figure(figsize=(3.2, 2.4), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.set_axis_off()
+    ov = CameraOverlay(ax, (640, 480), np.empty((0, 2), int), title=False)
+    uv = np.full((3, 2), np.nan)
+    uv[0] = (100.0, 200.0)                                   # a corner measurement
+    source = np.array([int(schema.Source.CORNER)] * 3)
+    assert ov.set_measurements(uv, source)
+    assert ov.set_prediction(np.array([[400.0, 120.0], [np.nan, np.nan], [np.nan, np.nan]]),
+                             np.tile(np.eye(2) * 400.0, (3, 1, 1)), np.array([1, 0, 0], bool))
+    corner = np.array(to_rgb(SOURCE_STYLE[schema.Source.CORNER][0])) * 255
+    yellow = np.array(to_rgb("#F0E442")) * 255
+
+    def shown_at(u, v):
+        fig.canvas.draw()
+        px = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(float)
+        x, y = ax.transData.transform((u, v))
+        return px, int(x), int(px.shape[0] - y)              # buffer rows run top down
+
+    for lims in [((-0.5, 639.5), (479.5, -0.5)), ((50.0, 210.0), (260.0, 140.0))]:
+        ax.set_xlim(*lims[0])
+        ax.set_ylim(*lims[1])
+        px, col, row = shown_at(100.0, 200.0)
+        assert np.abs(px[row, col] - corner).max() < 40           # the disc's face
+        if lims[0][0] < 0:                                        # the 2σ = 40 px circle
+            _, col, row = shown_at(440.0, 120.0)
+            ring = px[row - 1:row + 2, col - 1:col + 2].reshape(-1, 3)
+            assert (np.abs(ring - yellow).max(axis=1) < 60).any()
+            _, col, row = shown_at(400.0, 120.0)                  # its empty centre
+            assert np.abs(px[row, col] - 96).max() < 1            # the blank gray image
+    # hiding: an empty layer is not painted
+    assert ov.set_measurements(np.full((3, 2), np.nan), source)
+    px, col, row = shown_at(100.0, 200.0)
+    assert not ov.layers["measurements"].visible
+    assert np.abs(px[row, col] - 96).max() < 1

@@ -23,7 +23,8 @@ by Jupyter, saved with ``fig.savefig``). For interactive figures pass ``fig=plt.
 Updatable artists, for interactive views (the workbench): :class:`CameraOverlay` (one camera
 view's layers), :class:`AngleTraces` (traces, bands, cursor) and :class:`Skeleton3D` keep their
 artists and change their data for a new frame instead of drawing a new figure;
-:class:`ScreenImage` shows a camera frame resampled once per view, not on every draw.
+:class:`ScreenImage` shows a camera frame resampled once per view, not on every draw, and
+paints the camera view's overlay layers into it with OpenCV (:mod:`batbench.viz.raster`).
 """
 
 from batbench.viz.angles import DEFAULT_ANGLES, AngleTraces, plot_joint_angles

@@ -261,15 +261,26 @@ class ScreenImage(Artist):
     ``imshow(..., extent=(-0.5, W - 0.5, H - 0.5, -0.5))`` would place it. Outside the image
     (panned beyond an edge) the patch is transparent.
 
+    Overlays: the :class:`batbench.viz.raster.Layer` objects in :attr:`layers` are painted,
+    in order, into a copy of the patch on every draw (with OpenCV: far cheaper than as
+    matplotlib collections, see :mod:`batbench.viz.raster`); they stay in place under zoom
+    and pan because they are kept in data coordinates.
+
     Parameters
     ----------
     image : (H, W) uint8 or (H, W, 3) uint8 array_like
         Gray levels (0 black, 255 white) or RGB.
+
+    Attributes
+    ----------
+    layers : list of batbench.viz.raster.Layer
+        Overlays painted above the image (first is lowest).
     """
 
     def __init__(self, image):
         super().__init__()
         self.set_zorder(0)
+        self.layers: list = []
         self._levels: list = []
         self._patch = None
         self._key = None
@@ -350,19 +361,36 @@ class ScreenImage(Artist):
                tuple(self.axes.get_ylim()))
         if key != self._key:
             self._patch, self._key = self._make_patch(x0, y0, w, h), key
+        patch = self._patch
+        live = [layer for layer in self.layers if layer.visible]
+        if live:
+            patch = patch.copy()
+            trans = self.axes.transData
+
+            def to_px(xy):
+                # display (x right, y up) -> this patch's (column, row), pixel centres at
+                # integers, row 0 the top row (as in _make_patch)
+                d = trans.transform(xy)
+                return np.stack([d[:, 0] - x0 - 0.5, y0 + h - 0.5 - d[:, 1]], axis=-1)
+
+            px_per_pt = renderer.points_to_pixels(1.0)
+            for layer in live:
+                layer.paint(patch, to_px, px_per_pt)
         gc = renderer.new_gc()
         gc.set_clip_rectangle(box)
         gc.set_alpha(self.get_alpha())
-        renderer.draw_image(gc, x0, y0, self._patch[::-1])
+        renderer.draw_image(gc, x0, y0, patch[::-1])
         gc.restore()
         self.stale = False
 
 
 class CameraOverlay:
-    """The artists of one camera view, updated in place frame after frame.
+    """The layers of one camera view, updated in place frame after frame.
 
-    :func:`plot_frame_overlay` draws a finished picture; this keeps one artist per layer and
-    changes its data, so an interactive view redraws without rebuilding its figure. Each
+    :func:`plot_frame_overlay` draws a finished picture; this keeps one layer per kind of
+    overlay and changes its data, so an interactive view redraws without rebuilding its
+    figure. The layers are painted with OpenCV into the view's image
+    (:class:`ScreenImage`, :mod:`batbench.viz.raster`): the axes hold a single artist. Each
     ``set_*`` method returns True when it changed something (a caller redraws only then).
 
     Parameters
@@ -385,49 +413,46 @@ class CameraOverlay:
     title_text : str
         The text of the last :meth:`set_title`.
     artists : dict
-        ``image``, ``skeleton``, ``ellipses`` (and their ``ellipses_outline``),
-        ``ellipses_occluded``, ``measurements``,
-        ``clicks``, ``residuals``, ``epipolar``, ``selected`` by name.
+        ``image``: the :class:`ScreenImage` (the view's only artist).
+    layers : dict of batbench.viz.raster.Layer
+        ``skeleton``, ``ellipses_outline``, ``ellipses``, ``ellipses_occluded``,
+        ``epipolar``, ``residuals``, ``measurements``, ``clicks``, ``selected`` (painted in
+        that order); each layer's ``data`` is in image pixels.
     """
 
     def __init__(self, ax: Axes, size, links, *, n_sigma: float = 2.0, title: bool = True):
-        from matplotlib.collections import LineCollection
+        from batbench.viz.raster import Layer
 
         self.ax, self.size, self.n_sigma = ax, (int(size[0]), int(size[1])), float(n_sigma)
         self.links = np.asarray(links, dtype=int).reshape(-1, 2)
         w, h = self.size
         self._blank = np.full((h, w), 96, np.uint8)
-        a = self.artists = {}
-        a["image"] = ax.add_artist(ScreenImage(self._blank))
+        image = ax.add_artist(ScreenImage(self._blank))
+        self.artists = {"image": image}
         ax.set_aspect("equal")
-        a["skeleton"] = ax.add_collection(LineCollection([], colors="#56B4E9", linewidths=1.0,
-                                                         alpha=0.9, label="model"))
-        # the dark outline that keeps the ellipses visible on bright image regions is a
-        # collection of its own: a stroke path effect draws a collection path by path (17 ms a
-        # view for 32 ellipses, against 1 ms for both collections)
-        a["ellipses_outline"] = ax.add_collection(PolyCollection(
-            [], closed=True, facecolors="none", edgecolors="black", linewidths=2.0,
-            label="_prediction outline"))
-        a["ellipses"] = ax.add_collection(PolyCollection(
-            [], closed=True, facecolors="none", edgecolors=PREDICTION_COLOR, linewidths=1.0,
-            label=f"prediction ±{n_sigma:g}σ"))
-        a["ellipses_occluded"] = ax.add_collection(PolyCollection(
-            [], closed=True, facecolors="none", edgecolors=PREDICTION_COLOR, linewidths=0.9,
-            linestyles=(0, (3, 3)), alpha=0.8, label="prediction (occluded)"))
-        a["epipolar"] = ax.add_collection(LineCollection([], colors="#F0E442", linewidths=0.9,
-                                                         linestyles=(0, (6, 3)),
-                                                         label="epipolar"))
-        a["residuals"] = ax.add_collection(LineCollection([], colors="#D55E00", linewidths=1.2,
-                                                          label="click residual"))
-        a["measurements"] = ax.scatter(np.empty(0), np.empty(0), s=16, marker="o",
-                                       edgecolors="black", linewidths=0.6, zorder=4,
-                                       label="measurements")
-        a["clicks"] = ax.scatter(np.empty(0), np.empty(0), s=70, marker="+",
-                                 color=SOURCE_STYLE[schema.Source.USER][0], linewidths=1.6,
-                                 zorder=5, label="clicks")
-        a["selected"] = ax.scatter(np.empty(0), np.empty(0), s=220, marker="o",
-                                   facecolors="none", edgecolors="white", linewidths=1.4,
-                                   zorder=6, label="selected")
+        click = SOURCE_STYLE[schema.Source.USER][0]
+        self.layers = {
+            "skeleton": Layer("lines", color="#56B4E9", linewidth=1.0, label="model"),
+            # a dark outline keeps the ellipses visible on bright image regions
+            "ellipses_outline": Layer("lines", color="black", linewidth=2.0, closed=True,
+                                      label="prediction outline"),
+            "ellipses": Layer("lines", color=PREDICTION_COLOR, linewidth=1.0, closed=True,
+                              label=f"prediction ±{n_sigma:g}σ"),
+            "ellipses_occluded": Layer("lines", color=PREDICTION_COLOR, linewidth=0.9,
+                                       closed=True, dashes=(3, 3),
+                                       label="prediction (occluded)"),
+            "epipolar": Layer("lines", color=PREDICTION_COLOR, linewidth=0.9, dashes=(6, 3),
+                              label="epipolar"),
+            "residuals": Layer("lines", color="#D55E00", linewidth=1.2,
+                               label="click residual"),
+            "measurements": Layer("markers", color="white", marker="o", size=16,
+                                  label="measurements"),
+            "clicks": Layer("markers", color=click, marker="+", size=70, linewidth=1.6,
+                            label="clicks"),
+            "selected": Layer("markers", color="white", marker="ring", size=220,
+                              linewidth=1.4, label="selected"),
+        }
+        image.layers = list(self.layers.values())
         ax.set_xlim(-0.5, w - 0.5)
         ax.set_ylim(h - 0.5, -0.5)
         ax.set_autoscale_on(False)
@@ -449,12 +474,10 @@ class CameraOverlay:
         self._last[key] = tuple(None if v is None else np.array(v, copy=True) for v in values)
         return True
 
-    def _show(self, name, data, setter) -> None:
-        """``artists[name].<setter>(data)``, the artist hidden while it has nothing to draw:
-        an empty collection costs a draw all the same (0.2-0.4 ms a collection, 9 a view)."""
-        art = self.artists[name]
-        getattr(art, setter)(data)
-        art.set_visible(len(data) > 0)
+    def _show(self, name, data, colors=None) -> None:
+        """``layers[name]`` gets ``data``; the image artist is marked for a redraw."""
+        self.layers[name].set_data(data, colors)
+        self.artists["image"].stale = True
 
     def set_image(self, image) -> bool:
         """The camera frame ``(H, W)`` uint8 (or None: a blank gray image).
@@ -477,7 +500,7 @@ class CameraOverlay:
         uv = np.asarray(uv, dtype=float)
         seg = uv[self.links] if self.links.size else np.empty((0, 2, 2))
         ok = np.isfinite(seg).all(axis=(1, 2))
-        self._show("skeleton", seg[ok], "set_segments")
+        self._show("skeleton", seg[ok])
         return True
 
     def set_prediction(self, uv, cov, visible) -> bool:
@@ -490,9 +513,9 @@ class CameraOverlay:
         polys = ellipse_polygons(np.where(usable[:, None], uv, 0.0),
                                  np.where(usable[:, None, None], cov, np.eye(2)),
                                  n_sigma=self.n_sigma, n_vertices=24)
-        self._show("ellipses", polys[usable & visible], "set_verts")
-        self._show("ellipses_outline", polys[usable & visible], "set_verts")
-        self._show("ellipses_occluded", polys[usable & ~visible], "set_verts")
+        self._show("ellipses", polys[usable & visible])
+        self._show("ellipses_outline", polys[usable & visible])
+        self._show("ellipses_occluded", polys[usable & ~visible])
         return True
 
     def set_measurements(self, uv, source) -> bool:
@@ -502,16 +525,14 @@ class CameraOverlay:
         uv = np.asarray(uv, float)
         seen = np.isfinite(uv).all(-1)
         colors = [SOURCE_STYLE.get(int(s), ("white", ""))[0] for s in np.asarray(source)[seen]]
-        art = self.artists["measurements"]
-        art.set_offsets(uv[seen].reshape(-1, 2))
-        art.set_facecolors(colors if colors else "none")
+        self._show("measurements", uv[seen].reshape(-1, 2), colors)
         return True
 
     def set_clicks(self, uv) -> bool:
         """Clicks and corrections of this frame ``(n, 2)`` px."""
         if not self._changed("clicks", uv):
             return False
-        self._show("clicks", np.asarray(uv, float).reshape(-1, 2), "set_offsets")
+        self._show("clicks", np.asarray(uv, float).reshape(-1, 2))
         return True
 
     def set_residuals(self, start, end) -> bool:
@@ -520,7 +541,7 @@ class CameraOverlay:
             return False
         seg = np.stack([np.asarray(start, float).reshape(-1, 2),
                         np.asarray(end, float).reshape(-1, 2)], axis=1)
-        self._show("residuals", seg[np.isfinite(seg).all(axis=(1, 2))], "set_segments")
+        self._show("residuals", seg[np.isfinite(seg).all(axis=(1, 2))])
         return True
 
     def set_epipolar(self, curves) -> bool:
@@ -529,7 +550,7 @@ class CameraOverlay:
         key = np.concatenate(curves) if curves else np.empty((0, 2))
         if not self._changed("epipolar", key, np.array([len(c) for c in curves])):
             return False
-        self._show("epipolar", curves, "set_segments")
+        self._show("epipolar", curves)
         return True
 
     def set_selected(self, uv) -> bool:
@@ -538,7 +559,7 @@ class CameraOverlay:
         uv = uv[np.isfinite(uv).all(-1)]
         if not self._changed("selected", uv):
             return False
-        self._show("selected", uv, "set_offsets")
+        self._show("selected", uv)
         return True
 
     def set_title(self, text: str) -> bool:

@@ -1195,7 +1195,11 @@ class Workbench:
         without reading the whole track again)."""
         t = self.tracker
         i = self._index(t.frame)
-        cols = [list(self._live[schema.ANGLE].values).index(a) for a in self._angles]
+        key = tuple(self._angles)
+        if getattr(self, "_angle_columns", (None,))[0] != key:      # 1 ms a step otherwise
+            names = [str(a) for a in self._live[schema.ANGLE].values]
+            self._angle_columns = (key, [names.index(a) for a in key])
+        cols = self._angle_columns[1]
         self._traces.set_frame(i, self._at("joint_angle", i)[cols],
                                self._at("joint_angle_std", i)[cols])
         self._traces_backdrop.stale_source = True
