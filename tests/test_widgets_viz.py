@@ -79,9 +79,10 @@ def test_skeleton3d_draws_the_forward_kinematics():
     sk.update(q, scale=1.1)
     _, origins, tips = MODEL.forward_kinematics(q, scale=1.1)
     bones = np.stack([origins, tips], axis=-2).reshape(-1, 2, 3) * 1e3
-    np.testing.assert_allclose(np.array(sk.bones._segments3d), bones)
+    np.testing.assert_allclose(sk.bones.data, bones)
+    np.testing.assert_allclose(sk.markers.data, MODEL.marker_positions(q, scale=1.1) * 1e3)
     sk.update(np.full(MODEL.n_q, np.nan))
-    assert len(sk.bones._segments3d) == 0
+    assert len(sk.bones.data) == 0 and not sk.bones.visible
 
 
 def test_angle_traces_band_and_cursor():
@@ -238,3 +239,44 @@ def test_overlay_layers_are_painted_where_their_image_pixels_are_shown():
     px, col, row = shown_at(100.0, 200.0)
     assert not ov.layers["measurements"].visible
     assert np.abs(px[row, col] - 96).max() < 1
+
+
+def test_filled_polygons_composite_over_what_is_below():
+    from batbench.viz.raster import Layer
+
+    canvas = np.zeros((40, 40, 4), np.uint8)
+    square = np.array([[[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]]])
+    red = Layer("polygons", color="#FF0000", alpha=0.5)
+    red.set_data(square)
+    red.paint(canvas, lambda xy: xy, 1.0)
+    assert tuple(canvas[20, 20]) == (255, 0, 0, 128) and tuple(canvas[2, 2]) == (0, 0, 0, 0)
+    blue = Layer("polygons", color="#0000FF", alpha=0.5)
+    blue.set_data(square + [10.0, 0.0])
+    blue.paint(canvas, lambda xy: xy, 1.0)
+    # "over": alpha 0.5 + 0.5 (1 - 0.5) = 0.75; colour (0.5 blue + 0.25 red) / 0.75
+    np.testing.assert_allclose(canvas[20, 25], [85, 0, 170, 191], atol=1)
+    assert tuple(canvas[20, 35]) == (0, 0, 255, 128)
+
+
+def test_skeleton3d_paints_its_bones_at_mplot3d_projection():
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from mpl_toolkits.mplot3d import proj3d
+
+    fig = Figure(figsize=(3.0, 3.0), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0, 0, 1, 1), projection="3d")
+    sk = Skeleton3D(ax, MODEL, membranes=False)
+    q = MODEL.neutral((0.0, 0.0, 0.0))
+    sk.update(q)
+    for elev, azim in [(30.0, -150.0), (80.0, 10.0)]:          # the view turned: follows it
+        ax.view_init(elev=elev, azim=azim)
+        fig.canvas.draw()
+        px = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
+        mid = sk.bones.data.mean(axis=1)                       # (n_bone, 3) mm
+        x, y, _ = proj3d.proj_transform(mid[:, 0], mid[:, 1], mid[:, 2], ax.M)
+        disp = ax.transData.transform(np.column_stack([x, y]))
+        dark = 0
+        for dx, dy in disp:
+            col, row = int(dx), int(px.shape[0] - dy)
+            dark += px[row - 1:row + 2, col - 1:col + 2].min() < 120   # "0.15" gray bone
+        assert dark >= 0.9 * len(disp)

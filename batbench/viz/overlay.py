@@ -11,6 +11,7 @@ from matplotlib.collections import PolyCollection
 from batbench import schema
 from batbench.errors import InputError
 from batbench.viz._common import SOURCE_STYLE, new_figure, pretty_marker, require, time_ms
+from batbench.viz.raster import Layer, screen_to_patch
 
 __all__ = ["plot_frame_overlay", "ellipse_polygons", "ScreenImage"]
 
@@ -367,11 +368,8 @@ class ScreenImage(Artist):
             patch = patch.copy()
             trans = self.axes.transData
 
-            def to_px(xy):
-                # display (x right, y up) -> this patch's (column, row), pixel centres at
-                # integers, row 0 the top row (as in _make_patch)
-                d = trans.transform(xy)
-                return np.stack([d[:, 0] - x0 - 0.5, y0 + h - 0.5 - d[:, 1]], axis=-1)
+            def to_px(xy):            # data -> this patch's pixels (rows top first)
+                return screen_to_patch(trans.transform(xy), x0, y0, h)
 
             px_per_pt = renderer.points_to_pixels(1.0)
             for layer in live:
@@ -421,8 +419,6 @@ class CameraOverlay:
     """
 
     def __init__(self, ax: Axes, size, links, *, n_sigma: float = 2.0, title: bool = True):
-        from batbench.viz.raster import Layer
-
         self.ax, self.size, self.n_sigma = ax, (int(size[0]), int(size[1])), float(n_sigma)
         self.links = np.asarray(links, dtype=int).reshape(-1, 2)
         w, h = self.size

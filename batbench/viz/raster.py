@@ -20,9 +20,10 @@ import functools
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.colors import to_rgba
 
-__all__ = ["Layer", "dash_segments"]
+__all__ = ["Layer", "PaintedLayers", "dash_segments", "screen_to_patch"]
 
 _SHIFT = 4                       # OpenCV fixed point: coordinates in 1/16 px
 _ONE = 1 << _SHIFT
@@ -129,10 +130,10 @@ class Layer:
 
     Parameters
     ----------
-    kind : {"lines", "markers"}
-        Polylines, or one marker per point.
+    kind : {"lines", "markers", "polygons"}
+        Polylines, one marker per point, or filled polygons (``(n, V, D)`` data).
     color : color
-        Line colour, or the markers' default face/line colour.
+        Line colour, the markers' default face/line colour, or the polygons' fill.
     linewidth : float
         Points.
     closed : bool
@@ -143,15 +144,19 @@ class Layer:
         For markers: a disc with a dark edge, a plus, or an open circle.
     size : float
         Marker size as matplotlib's scatter ``s``: its area, points².
-    edgecolor : color
-        The disc's edge.
+    edgecolor : color or None
+        The disc's edge (None: none).
+    alpha : float
+        Opacity of filled polygons (composited over what is painted below them); lines and
+        markers are opaque.
     label : str
         What the layer shows, for people and tests.
 
     Attributes
     ----------
-    data : list of (n_i, 2) ndarray or (n, V, 2) ndarray or (n, 2) ndarray
-        Polylines (lines), or points (markers); data coordinates.
+    data : list of (n_i, D) ndarray or (n, V, D) ndarray or (n, D) ndarray
+        Polylines (lines, polygons), or points (markers); data coordinates (D = 2, or 3 for
+        a 3D axes' :class:`PaintedLayers`).
     colors : list of color, optional
         Per-point face colours of a marker layer (default ``color``).
     visible : bool
@@ -159,13 +164,15 @@ class Layer:
 
     def __init__(self, kind: str, *, color, linewidth: float = 1.0, closed: bool = False,
                  dashes: tuple[float, float] | None = None, marker: str = "o",
-                 size: float = 16.0, edgecolor="black", label: str = ""):
-        if kind not in ("lines", "markers"):
-            raise ValueError(f"kind must be 'lines' or 'markers', not {kind!r}")
+                 size: float = 16.0, edgecolor="black", alpha: float = 1.0,
+                 label: str = ""):
+        if kind not in ("lines", "markers", "polygons"):
+            raise ValueError(f"kind must be 'lines', 'markers' or 'polygons', not {kind!r}")
         self.kind, self.label = kind, label
-        self.color, self.edgecolor = _rgba255(color), _rgba255(edgecolor)
+        self.color = _rgba255(color)
+        self.edgecolor = None if edgecolor is None else _rgba255(edgecolor)
         self.linewidth, self.closed, self.dashes = float(linewidth), bool(closed), dashes
-        self.marker, self.size = marker, float(size)
+        self.marker, self.size, self.alpha = marker, float(size), float(alpha)
         self.data: list | np.ndarray = np.empty((0, 2))
         self.colors = None
         self.visible = False
@@ -188,10 +195,13 @@ class Layer:
         if not self.visible:
             return
         width = max(1, int(round(self.linewidth * px_per_pt)))
+        if self.kind == "polygons":
+            self._fill(canvas, to_px)
+            return
         if self.kind == "lines":
-            if isinstance(self.data, np.ndarray) and self.data.ndim == 3:     # (n, V, 2)
-                n, v = self.data.shape[:2]
-                polys = to_px(self.data.reshape(-1, 2)).reshape(n, v, 2)
+            if isinstance(self.data, np.ndarray) and self.data.ndim == 3:     # (n, V, D)
+                n, v, dim = self.data.shape
+                polys = to_px(self.data.reshape(-1, dim)).reshape(n, v, 2)
             else:
                 polys = [to_px(np.asarray(p, float)) for p in self.data]
             if self.dashes is not None:
@@ -204,7 +214,8 @@ class Layer:
                 [_fixed(p) for p in polys]
             _polylines(canvas, fixed, self.closed, self.color, width)
             return
-        centres = to_px(np.asarray(self.data, float).reshape(-1, 2))
+        data = np.asarray(self.data, float)
+        centres = to_px(data.reshape(-1, data.shape[-1]))
         radius = 0.5 * np.sqrt(self.size) * px_per_pt                 # s is an area, pt²
         fixed = _fixed(centres)
         if self.marker == "+":
@@ -219,5 +230,92 @@ class Layer:
             if self.marker == "ring":
                 cv2.circle(canvas, (x, y), r, self.color, width, cv2.LINE_AA, _SHIFT)
             else:
-                cv2.circle(canvas, (x, y), edge, self.edgecolor, 1, cv2.LINE_AA, _SHIFT)
+                if self.edgecolor is not None:
+                    cv2.circle(canvas, (x, y), edge, self.edgecolor, 1, cv2.LINE_AA, _SHIFT)
                 cv2.circle(canvas, (x, y), r, face, -1, cv2.LINE_AA, _SHIFT)
+
+    def _fill(self, canvas, to_px) -> None:
+        """Polygons filled anti-aliased, composited at ``alpha`` over the canvas ("over")."""
+        import cv2
+
+        data = np.asarray(self.data, float)
+        n, v, dim = data.shape
+        polys = to_px(data.reshape(-1, dim)).reshape(n, v, 2)
+        # only the polygons' bounding box is composited (the animal, not the whole view)
+        lo = np.clip(np.floor(polys.reshape(-1, 2).min(0)).astype(int) - 1, 0, None)
+        hi = np.minimum(np.ceil(polys.reshape(-1, 2).max(0)).astype(int) + 2,
+                        (canvas.shape[1], canvas.shape[0]))
+        if np.any(hi <= lo):
+            return
+        mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
+        cv2.fillPoly(mask, _fixed(polys - lo), 255, cv2.LINE_AA, _SHIFT)
+        region = canvas[lo[1]:hi[1], lo[0]:hi[0]]
+        if not region[..., 3].any():             # nothing below: no compositing needed
+            cover = mask > 0
+            region[cover, :3] = self.color[:3]
+            region[..., 3] = cv2.multiply(mask, self.alpha, dtype=cv2.CV_8U)
+            return
+        a = (mask.astype(np.float32) * (self.alpha / 255.0))[..., None]
+        dst_a = region[..., 3:].astype(np.float32) / 255.0
+        out_a = a + dst_a * (1.0 - a)
+        rgb = np.asarray(self.color[:3], np.float32)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out_rgb = (rgb * a + region[..., :3] * (dst_a * (1.0 - a))) / out_a
+        region[..., :3] = np.where(out_a > 0, np.rint(out_rgb), region[..., :3]).astype(np.uint8)
+        region[..., 3:] = np.rint(255.0 * out_a).astype(np.uint8)
+
+
+class PaintedLayers(Artist):
+    """Layers painted with OpenCV into one transparent RGBA image over the axes' box.
+
+    For axes that show no image of their own: a 3D axes' skeleton (:class:`Skeleton3D`),
+    where bones, membranes and markers as mplot3d collections took 5 ms of a frame step.
+    Layers hold data coordinates: ``(..., 2)`` for 2D axes, ``(..., 3)`` for 3D axes, which
+    are projected with the axes' current projection (``axes.M``, set by each 3D draw), so
+    rotating the view by mouse works as with mplot3d's own artists. There is no depth
+    sorting: layers are painted in order (first is lowest).
+
+    Parameters
+    ----------
+    layers : sequence of Layer
+    """
+
+    def __init__(self, layers=()):
+        super().__init__()
+        self.layers = list(layers)
+
+    def draw(self, renderer):
+        if not self.get_visible() or self.axes is None:
+            return
+        live = [layer for layer in self.layers if layer.visible]
+        box = self.axes.bbox
+        x0, y0 = int(np.floor(box.x0)), int(np.floor(box.y0))
+        w, h = int(np.ceil(box.x1)) - x0, int(np.ceil(box.y1)) - y0
+        if not live or w < 1 or h < 1:
+            return
+        canvas = np.zeros((h, w, 4), np.uint8)
+        trans, axes = self.axes.transData, self.axes
+
+        def to_px(xy):
+            if xy.shape[-1] == 3:                       # 3D axes: project first
+                from mpl_toolkits.mplot3d import proj3d
+
+                px, py, _ = proj3d.proj_transform(xy[:, 0], xy[:, 1], xy[:, 2], axes.M)
+                xy = np.column_stack([px, py])
+            return screen_to_patch(trans.transform(xy), x0, y0, h)
+
+        px_per_pt = renderer.points_to_pixels(1.0)
+        for layer in live:
+            layer.paint(canvas, to_px, px_per_pt)
+        gc = renderer.new_gc()
+        gc.set_clip_rectangle(box)
+        renderer.draw_image(gc, x0, y0, canvas[::-1])
+        gc.restore()
+        self.stale = False
+
+
+def screen_to_patch(display: np.ndarray, x0: int, y0: int, h: int) -> np.ndarray:
+    """Display coordinates ``(n, 2)`` (x right, y up) to the column and row of a patch
+    whose bottom-left display pixel is ``(x0, y0)`` and whose height is ``h`` (row 0 the
+    top row; pixel centres at integers)."""
+    return np.stack([display[:, 0] - x0 - 0.5, y0 + h - 0.5 - display[:, 1]], axis=-1)

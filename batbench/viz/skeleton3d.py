@@ -410,34 +410,47 @@ class Skeleton3D:
     """The model on matplotlib 3D axes, updated in place for a new pose (bones, membranes,
     markers), in millimetres. :func:`plot_skeleton_3d` draws one finished picture.
 
+    The axes are mplot3d's (the view turns with the mouse); what they show is painted with
+    OpenCV by one :class:`batbench.viz.raster.PaintedLayers` artist, projected with the axes'
+    current view: as mplot3d collections the bones, membranes and markers took 5 ms of a
+    workbench step, painted 1 ms. Membranes are drawn below the bones and the markers,
+    without depth sorting among themselves (translucent, they read the same).
+
     Parameters
     ----------
     ax : mpl_toolkits.mplot3d.axes3d.Axes3D
     model : ArticulatedModel
     membranes : bool
-        Draw the wing membranes (the body ellipsoid is left out: it costs most of the drawing
-        time and hides little).
+        Draw the wing membranes (the body ellipsoid is left out: it hides little).
+
+    Attributes
+    ----------
+    bones, membranes, membrane_edges, markers : batbench.viz.raster.Layer
+        Their ``data`` in mm: ``(n_bone, 2, 3)``, ``(n_triangle, 3, 3)`` (both),
+        ``(n_marker, 3)``; ``membranes`` and ``membrane_edges`` are None without membranes.
     """
 
     def __init__(self, ax, model, *, membranes: bool = True, elev: float = 30.0,
                  azim: float = -150.0):
-        from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+        from batbench.viz.raster import Layer, PaintedLayers
 
         if getattr(ax, "name", "") != "3d":
             raise InputError("Skeleton3D draws on 3D axes: ax=fig.add_subplot(projection='3d')")
         self.ax, self.model = ax, model
-        self.membranes = None
+        self.membranes = self.membrane_edges = None
+        layers = []
         if membranes:
-            self.membranes = Poly3DCollection([], facecolors=MEMBRANE_COLOR, edgecolors="0.5",
-                                              linewidths=0.2, alpha=0.45, label="membranes")
-            ax.add_collection3d(self.membranes, autolim=False)
-        self.bones = Line3DCollection([], colors="0.15", linewidths=1.8, label="bones")
-        ax.add_collection3d(self.bones, autolim=False)
+            self.membranes = Layer("polygons", color=MEMBRANE_COLOR, alpha=0.45,
+                                   label="membranes")
+            # matplotlib's 0.2 pt gray edges: a 1 px line of a lighter gray
+            self.membrane_edges = Layer("lines", color="0.7", linewidth=0.2, closed=True,
+                                        label="membrane edges")
+            layers += [self.membranes, self.membrane_edges]
+        self.bones = Layer("lines", color="0.15", linewidth=1.8, label="bones")
+        self.markers = Layer("markers", color="0.15", marker="o", size=10, edgecolor=None,
+                             label="markers")
         self._colors = _marker_colors(model)
-        # the markers' colours are fixed: set once (converting them took a tenth of an update)
-        self.markers = ax.scatter([], [], [], s=10, depthshade=False, label="markers")
-        self.markers.set_facecolors(self._colors)
-        self.markers.set_edgecolors(self._colors)
+        self.painted = ax.add_artist(PaintedLayers([*layers, self.bones, self.markers]))
         # no panes, ticks or labels: they are most of a 3D draw (160 ms against 15 ms here)
         ax.set_axis_off()
         ax.view_init(elev=elev, azim=azim)
@@ -447,20 +460,20 @@ class Skeleton3D:
     def update(self, q, *, scale=None) -> None:
         """Draw pose ``q (n_q,)`` (m, unit quaternion, rad); NaN hides the drawing."""
         q = np.asarray(q, dtype=float)
+        self.painted.stale = True
         if not np.isfinite(q).all():
-            self.bones.set_segments([])
-            if self.membranes is not None:
-                self.membranes.set_verts([])
-            self.markers._offsets3d = (np.empty(0), np.empty(0), np.empty(0))
+            for layer in (self.bones, self.membranes, self.membrane_edges, self.markers):
+                if layer is not None:
+                    layer.set_data(np.empty((0, 2, 3)))
             return
         bones, mesh, xyz = _geometry(self.model, q, scale)
         bones, xyz = bones * 1e3, xyz * 1e3
-        self.bones.set_segments(bones)
+        self.bones.set_data(bones)
         if self.membranes is not None:
             tris = (mesh.vertices * 1e3)[mesh.triangles[mesh.part > 0]]
-            self.membranes.set_verts(tris)
-        # Path3DCollection keeps its 3D points here; set it like scatter() does
-        self.markers._offsets3d = (xyz[:, 0], xyz[:, 1], xyz[:, 2])
+            self.membranes.set_data(tris)
+            self.membrane_edges.set_data(tris)
+        self.markers.set_data(xyz, self._colors)
         pts = np.concatenate([bones.reshape(-1, 3), xyz])
         centre = 0.5 * (pts.min(0) + pts.max(0))
         half = 0.5 * np.max(pts.max(0) - pts.min(0)) * 1.05
