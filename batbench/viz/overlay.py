@@ -11,7 +11,7 @@ from matplotlib.collections import PolyCollection
 from batbench import schema
 from batbench.errors import InputError
 from batbench.viz._common import SOURCE_STYLE, new_figure, pretty_marker, require, time_ms
-from batbench.viz.raster import Layer, screen_to_patch
+from batbench.viz.raster import Layer, paint_layers, paste, pixel_box
 
 __all__ = ["plot_frame_overlay", "ellipse_polygons", "ScreenImage"]
 
@@ -353,9 +353,7 @@ class ScreenImage(Artist):
     def draw(self, renderer):
         if not self.get_visible() or self.axes is None:
             return
-        box = self.axes.bbox
-        x0, y0 = int(np.floor(box.x0)), int(np.floor(box.y0))
-        w, h = int(np.ceil(box.x1)) - x0, int(np.ceil(box.y1)) - y0
+        x0, y0, w, h = box = pixel_box(self.axes)
         if w < 1 or h < 1:
             return
         key = (id(self._array), x0, y0, w, h, tuple(self.axes.get_xlim()),
@@ -363,22 +361,10 @@ class ScreenImage(Artist):
         if key != self._key:
             self._patch, self._key = self._make_patch(x0, y0, w, h), key
         patch = self._patch
-        live = [layer for layer in self.layers if layer.visible]
-        if live:
+        if any(layer.visible for layer in self.layers):
             patch = patch.copy()
-            trans = self.axes.transData
-
-            def to_px(xy):            # data -> this patch's pixels (rows top first)
-                return screen_to_patch(trans.transform(xy), x0, y0, h)
-
-            px_per_pt = renderer.points_to_pixels(1.0)
-            for layer in live:
-                layer.paint(patch, to_px, px_per_pt)
-        gc = renderer.new_gc()
-        gc.set_clip_rectangle(box)
-        gc.set_alpha(self.get_alpha())
-        renderer.draw_image(gc, x0, y0, patch[::-1])
-        gc.restore()
+            paint_layers(self.layers, patch, self.axes, box, renderer)
+        paste(renderer, self.axes, (x0, y0), patch, self.get_alpha())
         self.stale = False
 
 

@@ -23,7 +23,8 @@ import numpy as np
 from matplotlib.artist import Artist
 from matplotlib.colors import to_rgba
 
-__all__ = ["Layer", "PaintedLayers", "dash_segments", "screen_to_patch"]
+__all__ = ["Layer", "PaintedLayers", "dash_segments", "paint_layers", "paste", "pixel_box",
+           "screen_to_patch"]
 
 _SHIFT = 4                       # OpenCV fixed point: coordinates in 1/16 px
 _ONE = 1 << _SHIFT
@@ -287,31 +288,51 @@ class PaintedLayers(Artist):
     def draw(self, renderer):
         if not self.get_visible() or self.axes is None:
             return
-        live = [layer for layer in self.layers if layer.visible]
-        box = self.axes.bbox
-        x0, y0 = int(np.floor(box.x0)), int(np.floor(box.y0))
-        w, h = int(np.ceil(box.x1)) - x0, int(np.ceil(box.y1)) - y0
-        if not live or w < 1 or h < 1:
+        x0, y0, w, h = pixel_box(self.axes)
+        if not any(layer.visible for layer in self.layers) or w < 1 or h < 1:
             return
         canvas = np.zeros((h, w, 4), np.uint8)
-        trans, axes = self.axes.transData, self.axes
-
-        def to_px(xy):
-            if xy.shape[-1] == 3:                       # 3D axes: project first
-                from mpl_toolkits.mplot3d import proj3d
-
-                px, py, _ = proj3d.proj_transform(xy[:, 0], xy[:, 1], xy[:, 2], axes.M)
-                xy = np.column_stack([px, py])
-            return screen_to_patch(trans.transform(xy), x0, y0, h)
-
-        px_per_pt = renderer.points_to_pixels(1.0)
-        for layer in live:
-            layer.paint(canvas, to_px, px_per_pt)
-        gc = renderer.new_gc()
-        gc.set_clip_rectangle(box)
-        renderer.draw_image(gc, x0, y0, canvas[::-1])
-        gc.restore()
+        paint_layers(self.layers, canvas, self.axes, (x0, y0, w, h), renderer)
+        paste(renderer, self.axes, (x0, y0), canvas)
         self.stale = False
+
+
+def pixel_box(axes) -> tuple[int, int, int, int]:
+    """``(x0, y0, w, h)``: the whole display pixels covering ``axes`` (y up)."""
+    box = axes.bbox
+    x0, y0 = int(np.floor(box.x0)), int(np.floor(box.y0))
+    return x0, y0, int(np.ceil(box.x1)) - x0, int(np.ceil(box.y1)) - y0
+
+
+def paint_layers(layers, canvas, axes, box, renderer) -> None:
+    """Paint the visible ``layers`` into ``canvas`` (the RGBA pixels of ``box`` =
+    :func:`pixel_box` of ``axes``, rows top first), data mapped by the axes' transform (3D
+    data projected first with the 3D axes' current ``M``)."""
+    x0, y0, _, h = box
+    trans = axes.transData
+
+    def to_px(xy):
+        if xy.shape[-1] == 3:                       # 3D axes: project first
+            from mpl_toolkits.mplot3d import proj3d
+
+            px, py, _ = proj3d.proj_transform(xy[:, 0], xy[:, 1], xy[:, 2], axes.M)
+            xy = np.column_stack([px, py])
+        return screen_to_patch(trans.transform(xy), x0, y0, h)
+
+    px_per_pt = renderer.points_to_pixels(1.0)
+    for layer in layers:
+        if layer.visible:
+            layer.paint(canvas, to_px, px_per_pt)
+
+
+def paste(renderer, axes, origin, pixels, alpha=None) -> None:
+    """Draw RGBA ``pixels`` (rows top first) with their bottom-left at display ``origin``,
+    clipped to ``axes``."""
+    gc = renderer.new_gc()
+    gc.set_clip_rectangle(axes.bbox)
+    gc.set_alpha(alpha)
+    renderer.draw_image(gc, origin[0], origin[1], pixels[::-1])    # the renderer: bottom-up
+    gc.restore()
 
 
 def screen_to_patch(display: np.ndarray, x0: int, y0: int, h: int) -> np.ndarray:
