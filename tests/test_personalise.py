@@ -137,3 +137,28 @@ def test_offset_jacobian_columns_equal_finite_differences():
     scale = np.abs(fd[..., n_fd:]).max()
     assert np.abs(Jg[..., n_fd:] - fd[..., n_fd:]).max() < 1e-5 * scale
     np.testing.assert_array_equal(Jg[..., :n_fd], fd[..., :n_fd])
+
+
+def test_what_no_data_sees_keeps_its_prior(mismatched):
+    """A marker the recording has but never observed is held by its prior alone: its offset's
+    sd is the prior's, exactly (the data's variance factor must not scale the priors), and a
+    bone that ends in a marker and carries nothing else (a digit tip, the thumb, the tibia) is
+    never 'determined': its length trades exactly with that marker's along-bone offset, so its
+    sd cannot fall below the two priors' split of their sum."""
+    seq, animal, q, uv, p = mismatched
+    uv = uv.copy()
+    j = MODEL.marker_names.index("left_thumb")
+    uv[:, :, j] = np.nan
+    mean, std = _prior()
+    p2 = personalise(MODEL, seq.rig, uv, np.ones(uv.shape[:3]), joint_prior_mean=mean,
+                     joint_prior_std=std, max_frames=30, available=np.ones(MODEL.n_marker, bool))
+    scale = p2.model.scale / MODEL.scale
+    np.testing.assert_allclose(p2.offsets_std[j], 0.003 * scale, rtol=1e-3)
+    tips = {"thumb", "d3_phalanx2", "d4_phalanx2", "d5_phalanx2", "tibia"}
+    assert not tips & set(p.determined)
+    assert {"humerus", "radius", "d3_metacarpal"} <= set(p.determined)
+    for name in tips:
+        i = MODEL.segment_names.index(name)
+        rel_d = 0.003 / np.sqrt(2) / MODEL.default_lengths[i]      # both sides' tip markers
+        floor = 0.15 * rel_d / np.hypot(0.15, rel_d)
+        assert p.lengths_std[i] / p.lengths[i] > 0.95 * floor, name

@@ -100,7 +100,8 @@ def learn_animal(model, rig, observations, available, joint_prior, *, required: 
     messages = [
         f"personalised on {p.frames.size} frames: bone lengths of "
         f"{', '.join(p.determined) or 'no bone'} determined by the recording (the others "
-        f"stay near the model's); residual {p.rms_whitened:.2f} sigma", *p.messages]
+        f"lean on the priors: a bone ending in a marker only has its sum with that marker's "
+        f"offset); residual {p.rms_whitened:.2f} sigma", *p.messages]
     if noise_from_data:
         # imported observations take their camera's estimated noise (clicks keep theirs)
         cam = np.where(np.isfinite(p.camera_sigma_px), p.camera_sigma_px, np.nan)

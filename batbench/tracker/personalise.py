@@ -47,7 +47,7 @@ from batbench.tracker.initialize import (
 )
 from batbench.tracker.skin import _marker_rotations
 
-__all__ = ["Personalisation", "personalise", "PersonalisationError"]
+__all__ = ["Personalisation", "personalise", "PersonalisationError", "length_redundant_markers"]
 
 
 class PersonalisationError(InputError):
@@ -296,6 +296,23 @@ class _Problem:
         return Jl, Jg
 
 
+def length_redundant_markers(model):
+    """Per segment index, the markers whose along-bone offset trades EXACTLY with its length:
+    the markers on the tip of a bone that nothing else is attached to (no segment hangs on
+    its tip). ``{segment index: [marker indices]}``; bones with such markers only."""
+    carries = {seg.parent for seg in model.segments if isinstance(seg.attach, str)
+               and seg.attach == "tip"}
+    out = {}
+    for i, seg in enumerate(model.segments):
+        if i in carries:
+            continue
+        m = [j for j, (side, point) in enumerate(model.marker_spec)
+             if side is not None and point == seg.tip_point]
+        if m:
+            out[i] = m
+    return out
+
+
 def _epipolar_sigma(rig, uv):
     """Per-point noise ``(px)`` the recording's own epipolar distances imply: a robust scale of
     the distances between each point and the epipolar lines of its other views, whose sd is
@@ -464,15 +481,23 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
         prob = _Problem(model, rig, U, S, q_ref, size, free)
         P, g, r, cost = solve(P, g)
 
-    # ---- standard deviations of the shared parameters: the Schur complement at the solution
+    # ---- standard deviations of the shared parameters: the Schur complement at the solution,
+    # with the DATA's information divided by their variance factor and the priors' left as
+    # they are. The factor is the data's chi-square over the data's degrees of freedom, counted
+    # as the camera noise counts them (``_kept_fraction``: the ridge fit's effective
+    # parameters), so that the two agree. Scaling the priors too (as once, by the total cost
+    # over n_obs - 6 K) gave a direction that only the prior holds (a body marker's offset,
+    # which the body pose absorbs) 0.91 of its prior's spread, on a mismatched flight
     A, B, Cg, _, _ = normal_equations(P, g, r)
+    keep_dof = _kept_fraction(A, p_prior_std, n_glob, n_obs)
+    variance_factor = float(robust(r)[0].sum() / max(n_obs * keep_dof, 1.0))
+    p_info, g_info = 1 / p_prior_std**2, 1 / g_prior_std**2
+    A = (A - p_info * np.eye(n_pose)) / variance_factor + p_info * np.eye(n_pose)
+    B = B / variance_factor
+    Cg = (Cg - np.diag(g_info)) / variance_factor + np.diag(g_info)
     AiB = np.linalg.solve(A, B)                                       # d pose / d shared
     schur = Cg - B.reshape(-1, n_glob).T @ AiB.reshape(-1, n_glob)
-    # residual rows minus parameters; the priors' rows (K n_j joints, n_glob shared) cancel
-    # all but the frames' six free body parameters
-    dof = max(n_obs - 6 * K, 1)
-    variance_factor = float(2 * cost / dof)
-    cov_g = np.linalg.inv(schur) * variance_factor
+    cov_g = np.linalg.inv(schur)
     std_g = np.sqrt(np.clip(np.diag(cov_g), 0, None))
     scale, lengths, offsets = prob.unpack_global(g)
     q = prob.poses(P)
@@ -483,16 +508,26 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     lengths_std = phys_lengths * np.sqrt(np.clip(var_log, 0, None))
     offsets_std = np.full((M, 3), np.nan)
     offsets_std[free] = std_g[1 + n_seg:].reshape(-1, 3) * scale * model.scale
+    # a length is determined by the recording when its sd is well below what the priors alone
+    # leave: the length prior's, or for a bone that ends in a marker and carries nothing else
+    # (d3-d5 tips, thumb, tibia) the split of the one sum the data see (length + that marker's
+    # along-bone offset: exactly redundant) by the two priors. Against the length prior alone
+    # those bones counted as determined (sd 5-6% < 7.5%) while they were the prior's guess
+    floor = np.full(n_seg, length_prior_rel_std)
+    for i, markers in length_redundant_markers(model).items():
+        d = np.array([offset_std[np.searchsorted(free, m)] for m in markers if m in free])
+        if d.size:      # left and right share the length: the offsets' mean is what trades
+            rel_d = np.sum(d**-2) ** -0.5 / (model.scale * size * model.default_lengths[i])
+            floor[i] = length_prior_rel_std * rel_d / np.hypot(length_prior_rel_std, rel_d)
     determined = tuple(model.segment_names[i] for i in range(n_seg)
-                       if std_g[1 + i] < 0.5 * length_prior_rel_std)
+                       if std_g[1 + i] < 0.5 * floor[i])
     # what the animal's own uncertainty does to a frame's pose: a pose fitted with the shared
     # parameters off by dg moves by -A^-1 B dg, so its covariance gains A^-1 B cov_g B^T A^-T;
     # averaged over the frames fitted (it is nearly a constant bias over a flight, which the
     # filter's own covariance cannot know)
     pose_var = np.einsum("kig,gh,kih->ki", AiB, cov_g, AiB).mean(0)          # (n_pose,)
 
-    # ---- each camera's noise about the fitted animal
-    keep_dof = _kept_fraction(A, p_prior_std, n_glob, n_obs)
+    # ---- each camera's noise about the fitted animal (keep_dof as above)
     res_px = np.linalg.norm(r, axis=-1) * S                           # (K, C, M) px
     camera_sigma = _camera_noise(res_px, seen, keep_dof)
     rms = float(np.sqrt(np.mean(r[seen] ** 2)))
