@@ -25,8 +25,11 @@ with 8% sd, skin markers 3 mm off their joints, a calibration 1 px RMS off the r
 rendered, 1% gross outliers), tracked with personalisation as ``batbench track`` does, once
 through all 32 markers and once through 12 (both wings' d3 tip, wrist, d5 tip, elbow and
 shoulder, both ankles; no body marker, no clicks). Beside the angles it reports the bone
-lengths' median absolute relative error against the true animal's, the NIS per measurement,
-and the markers' 3D error against the truth.
+lengths' median absolute relative error against the true animal's (over all 14 bones, the
+issue's figure, and without the five bones that end in a marker and carry nothing else: the
+digit tips' phalanges, thumb and tibia, whose length trades exactly with that marker's
+along-bone offset), the fraction of true lengths and offsets within +-2 of their reported sd,
+the NIS per measurement, and the markers' 3D error against the truth.
 
 Usage: ``python benchmarks/marker_accuracy.py [--seeds 11 12] [--frames 240]
 [--variants shipped paper pose-prior] [--kinds "as trained" "legs shifted"] [--mismatch]
@@ -57,6 +60,7 @@ from batbench.model import load
 from batbench.sim import SimulationConfig, simulate
 from batbench.tracker import PosePrior, ProcessNoise, Tracker, TrackerConfig
 from batbench.tracker.baseline import triangulation_baseline
+from batbench.tracker.personalise import length_redundant_markers
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "sample_flight"
 JOINTS = slice(3, None)
@@ -136,6 +140,16 @@ def evaluate_mismatch(path, *, markers=None, oracle=False):
     elapsed = time.perf_counter() - start
     ds, smoothed, truth = tracker.ds, tracker.smooth(), seq.truth
     rel = ds.segment_length.values / truth.segment_length.values - 1
+    z_len = (ds.segment_length - truth.segment_length).values / ds.segment_length_std.values
+    names_seg = list(ds.segment.values)
+    z_off = ((ds.marker_offset - truth.marker_offset.sel(marker=ds.marker)).values
+             / ds.marker_offset_std.values)
+    # the bones whose length the recording can tell from their end marker's along-bone offset
+    # (not the digit tips, thumb and tibia: see personalise.length_redundant_markers)
+    model = tracker.model
+    tips = {model.segment_names[i] for i in length_redundant_markers(model)}
+    inner = np.array([n not in tips for n in names_seg])
+    determined = np.isin(names_seg, list(getattr(tracker.personalisation, "determined", ())))
     names = list(markers) if markers is not None else list(truth.marker.values)
     err3d = np.linalg.norm(ds.marker_xyz.sel(marker=names).values
                            - truth.marker_xyz.sel(marker=names).values, axis=-1)
@@ -146,6 +160,14 @@ def evaluate_mismatch(path, *, markers=None, oracle=False):
         "filtered": errors(ds, truth),
         "smoothed": errors(smoothed, truth),
         "bone_length_median_abs_rel_error": float(np.median(np.abs(rel))),
+        "bone_length_median_abs_rel_error_inner": float(np.median(np.abs(rel[inner]))),
+        "bone_length_median_abs_rel_error_determined": float(np.median(np.abs(rel[determined])))
+        if determined.any() else None,
+        "bone_length_within_2sigma": float(np.mean(np.abs(z_len) < 2))
+        if np.isfinite(z_len).all() else None,
+        "marker_offset_within_2sigma": float(np.nanmean(np.abs(z_off) < 2))
+        if np.isfinite(z_off).any() else None,
+        "bone_length_rel_error": dict(zip(names_seg, rel.tolist(), strict=True)),
         "nis_per_measurement": float(np.nanmean(ds.nis / ds.n_measurements)),
         "marker_error_median_m": float(np.nanmedian(err3d)),
         "marker_error_p95_m": float(np.nanpercentile(err3d, 95)),
@@ -154,6 +176,11 @@ def evaluate_mismatch(path, *, markers=None, oracle=False):
         "tracked_every_frame": bool(ds.q.notnull().all()),
         "seconds": elapsed,
     }
+
+
+def _pct(value):
+    """A fraction as a percentage, or n/a (an animal given, not estimated, has no sd)."""
+    return "n/a" if value is None else f"{value:.0%}"
 
 
 def variant_config(name: str) -> TrackerConfig:
@@ -248,7 +275,11 @@ def main(argv=None):
                           f"{f['worst']:.2f} {f['worst_joint']}), smoothed {s['rms']:.2f} "
                           f"(worst {s['worst']:.2f}), within 2 sigma {f['within_2sigma']:.1%} / "
                           f"{s['within_2sigma']:.1%}; bones "
-                          f"{r['bone_length_median_abs_rel_error']:.1%}; NIS/measurement "
+                          f"{r['bone_length_median_abs_rel_error']:.1%} (without the tip bones "
+                          f"{r['bone_length_median_abs_rel_error_inner']:.1%}; within 2 sigma "
+                          f"{_pct(r['bone_length_within_2sigma'])}, offsets "
+                          f"{_pct(r['marker_offset_within_2sigma'])}); "
+                          f"NIS/measurement "
                           f"{r['nis_per_measurement']:.2f}; markers "
                           f"{1e3 * r['marker_error_median_m']:.2f} mm median, "
                           f"{1e3 * r['marker_error_p95_m']:.2f} p95; diverged "
