@@ -326,7 +326,7 @@ class Workbench:
 
     @property
     def overlays(self) -> tuple:
-        """The camera views' :class:`batbench.viz.CameraOverlay` (artists by layer)."""
+        """The camera views' :class:`batbench.viz.CameraOverlay` (their ``layers``)."""
         return tuple(self._overlays)
 
     @property
