@@ -99,6 +99,38 @@ def test_lengths_and_offsets_are_drawn_with_the_requested_spread(truth):
     assert abs(offsets.mean()) < 0.3 * MISMATCH.marker_offset_sd
 
 
+def test_no_skin_marker_is_drawn_under_the_skin():
+    """Offsets that would put a marker inside the body (half of those of the body's and the
+    shoulders' markers) are turned outwards; every other offset is the one drawn."""
+    from batbench.sim.sequence import _on_the_skin, draw_animal
+
+    config = replace(MISMATCH, marker_offset_sd=0.003)
+    axes = MODEL.body_semi_axes * MODEL.scale * config.animal_scale
+    inside_before = 0
+    for seed in range(20):
+        animal = draw_animal(MODEL, 5, fps=500.0, config=config, rng=seed)
+        p = animal.model.marker_positions(MODEL.neutral(), scale=animal.scale)
+        assert np.all(np.sum((p / axes) ** 2, axis=-1) >= 1.0), seed
+        # the same draw without the rule: only the buried markers differ, by their normal part
+        gen = np.random.default_rng(seed)
+        z = gen.standard_normal(len(MODEL.segment_names))
+        while np.any(np.abs(z) > 3):
+            z[np.abs(z) > 3] = gen.standard_normal(int((np.abs(z) > 3).sum()))
+        raw = config.marker_offset_sd * gen.standard_normal((MODEL.n_marker, 3))
+        lengths = MODEL.default_lengths * (1 + config.bone_length_sd * z)
+        raw_p = MODEL.marker_positions(MODEL.neutral(), lengths=lengths,
+                                       scale=config.animal_scale,
+                                       offsets=raw / (MODEL.scale * config.animal_scale))
+        buried = np.sum((raw_p / axes) ** 2, axis=-1) < 1.0
+        inside_before += buried.sum()
+        np.testing.assert_array_equal(animal.offsets[~buried], raw[~buried])
+        np.testing.assert_allclose(np.linalg.norm(animal.offsets, axis=-1),
+                                   np.linalg.norm(raw, axis=-1), rtol=1e-9)   # a reflection
+        np.testing.assert_array_equal(
+            _on_the_skin(MODEL, lengths, config.animal_scale, raw), animal.offsets)
+    assert inside_before > 10          # the rule had work to do (54 of 960 markers in 30 seeds)
+
+
 def test_true_markers_project_through_the_true_rig_onto_the_true_2d(flight, truth):
     rig = _true_rig(flight)
     uv = rig.project(truth.marker_xyz.values)                                  # (F, C, M, 2)

@@ -363,7 +363,8 @@ def draw_animal(model, n_frames: int, *, fps: float, config: SimulationConfig,
     Lengths are ``default_lengths * animal_scale * (1 + bone_length_sd * z)`` with ``z``
     standard normal truncated at +-3 (redrawn beyond: no bone shorter than 10% of the
     model's); offsets ``marker_offset_sd * N(0, 1)`` per marker and axis, every marker
-    independent (a lab places each marker by hand, left and right alike). The standard
+    independent (a lab places each marker by hand, left and right alike), except that a marker
+    is never under the skin (:func:`_on_the_skin`). The standard
     normals are drawn whatever the settings, so a flight with offsets has the same lengths as
     one without. Sliding: :func:`_smooth_noise` with ``marker_drift_time * fps`` frames,
     times ``marker_drift_sd``.
@@ -389,7 +390,7 @@ def draw_animal(model, n_frames: int, *, fps: float, config: SimulationConfig,
     offset_z = gen.standard_normal((model.n_marker, 3))
     scale = float(config.animal_scale)
     relative = model.default_lengths * (1 + config.bone_length_sd * z)
-    offsets = config.marker_offset_sd * offset_z
+    offsets = _on_the_skin(model, relative, scale, config.marker_offset_sd * offset_z)
     drift = None
     if config.marker_drift_sd > 0:
         drift = config.marker_drift_sd * _smooth_noise(
@@ -401,6 +402,49 @@ def draw_animal(model, n_frames: int, *, fps: float, config: SimulationConfig,
                                         marker_offsets=offsets / (model.scale * scale))
     return TrueAnimal(model=true_model, scale=scale, lengths=relative * scale,
                       offsets=offsets, drift=drift)
+
+
+def _on_the_skin(model, lengths, scale: float, offsets: np.ndarray) -> np.ndarray:
+    """Offsets ``(n_marker, 3)`` m with every marker kept out of the body's ellipsoid.
+
+    A skin marker sits on the skin. A random offset of a marker at the body's surface (the
+    body's dorsal markers, the shoulders) points inwards half of the time, and a marker 1–3 mm
+    under the skin is hidden from every camera by the body mesh for the whole flight (seed 42
+    of the mismatched flights lost ``body_front`` and ``right_shoulder`` that way). Where the
+    offset marker lies inside the ellipsoid in the neutral pose, the offset's component along
+    the surface's outward normal (at the marker's skeleton point) is reflected outwards; the
+    tangential components stay, and on a convex body such a marker is outside. Other markers'
+    offsets are returned unchanged.
+    """
+    if not np.any(offsets):
+        return offsets
+    q0 = model.neutral()                         # identity body pose: body frame = world
+    unit = model.scale * scale
+
+    def positions(o):
+        return model.marker_positions(q0, lengths=lengths, scale=scale, offsets=o / unit)
+
+    axes = np.asarray(model.body_semi_axes, float) * unit
+
+    def inside(p):
+        return np.sum((p / axes) ** 2, axis=-1) < 1.0
+
+    at = positions(offsets)
+    bad = inside(at)
+    if not bad.any():
+        return offsets
+    base = positions(np.zeros_like(offsets))
+    # offsets act linearly (a rotation into the body frame): its columns by finite steps
+    step = 1e-3
+    frame = np.stack([(positions(offsets + step * e) - at) / step for e in np.eye(3)], -1)
+    normal_body = base / axes**2
+    normal = np.einsum("mji,mj->mi", frame, normal_body)          # into segment frames
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    along = np.sum(offsets * normal, axis=-1)
+    out = offsets.copy()
+    flip = bad & (along < 0)
+    out[flip] -= 2 * along[flip, None] * normal[flip]
+    return out
 
 
 def add_outliers(observed_uv, rate: float, *, swap_fraction: float, size, rng):
