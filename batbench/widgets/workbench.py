@@ -1060,6 +1060,9 @@ class Workbench:
         src.subplots_adjust(left=0.13, right=0.98, top=0.93, bottom=0.1 + 0.25 / n,
                             hspace=0.45)
         self._traces = AngleTraces(axes, self._angles, min_span=self._typical_spans())
+        # the traced angles' columns of the track's joint_angle, for each step's new point
+        names = [str(a) for a in self._live[schema.ANGLE].values]
+        self._angle_columns = [names.index(a) for a in self._angles]
         self._traces_backdrop = shown.add_artist(_Pixels(src, lambda: self._traces.data_artists))
         self._traces_cursor = shown.add_artist(LineCollection(
             [], colors="0.2", linewidths=1.0, transform=IdentityTransform(), zorder=3))
@@ -1195,11 +1198,7 @@ class Workbench:
         without reading the whole track again)."""
         t = self.tracker
         i = self._index(t.frame)
-        key = tuple(self._angles)
-        if getattr(self, "_angle_columns", (None,))[0] != key:      # 1 ms a step otherwise
-            names = [str(a) for a in self._live[schema.ANGLE].values]
-            self._angle_columns = (key, [names.index(a) for a in key])
-        cols = self._angle_columns[1]
+        cols = self._angle_columns
         self._traces.set_frame(i, self._at("joint_angle", i)[cols],
                                self._at("joint_angle_std", i)[cols])
         self._traces_backdrop.stale_source = True
