@@ -50,6 +50,12 @@ def _fixed(points: np.ndarray) -> np.ndarray:
     return np.round(np.clip(points, -_FAR, _FAR) * _ONE).astype(np.int32)
 
 
+def _polygons_px(data: np.ndarray, to_px) -> np.ndarray:
+    """``(n, V, D)`` polygons in data coordinates to ``(n, V, 2)`` canvas pixels."""
+    n, v, dim = data.shape
+    return to_px(data.reshape(-1, dim)).reshape(n, v, 2)
+
+
 def _polylines(canvas, fixed, closed: bool, color, width: int) -> None:
     """``cv2.polylines`` anti-aliased, ``width`` px wide.
 
@@ -201,8 +207,7 @@ class Layer:
             return
         if self.kind == "lines":
             if isinstance(self.data, np.ndarray) and self.data.ndim == 3:     # (n, V, D)
-                n, v, dim = self.data.shape
-                polys = to_px(self.data.reshape(-1, dim)).reshape(n, v, 2)
+                polys = _polygons_px(self.data, to_px)
             else:
                 polys = [to_px(np.asarray(p, float)) for p in self.data]
             if self.dashes is not None:
@@ -239,9 +244,7 @@ class Layer:
         """Polygons filled anti-aliased, composited at ``alpha`` over the canvas ("over")."""
         import cv2
 
-        data = np.asarray(self.data, float)
-        n, v, dim = data.shape
-        polys = to_px(data.reshape(-1, dim)).reshape(n, v, 2)
+        polys = _polygons_px(np.asarray(self.data, float), to_px)
         # only the polygons' bounding box is composited (the animal, not the whole view)
         lo = np.clip(np.floor(polys.reshape(-1, 2).min(0)).astype(int) - 1, 0, None)
         hi = np.minimum(np.ceil(polys.reshape(-1, 2).max(0)).astype(int) + 2,
