@@ -30,13 +30,18 @@ does not depend on the model (real data has no true joint centres, only skin mar
 * skin motion: standard deviation over a flight of the distance between the two markers of one
   bone (cm);
 * proportions: mean marker distances over the forearm's (elbow-wrist), beside bat52's bone
-  lengths over its radius.
+  lengths over its radius;
+* legs (:data:`LEG_ANGLES`): the rear-knee-ankle angle and the elevations of rear->knee,
+  knee->ankle and rear->ankle, compared on their span over the flight (5th to 95th
+  percentile of the frames: the real knee is seldom seen for a whole wingbeat) and their lag
+  behind the humerus.
 
 Run ``python benchmarks/sim_realism.py`` (table), ``--json`` (one JSON line), ``--figure PATH``
 (default ``docs/sim_vs_real.png``; ``--no-figure`` to skip), ``--seeds 1 2 3 4 5 6``,
 ``--frames 600``, ``--before`` to measure also the simulator as it was before issue 11
 (``FlightConfig.classic()``), ``--fit`` to refit the shoulder, elbow and wrist waves to the
-real flights (how ``batbench.sim.kinematics.DEFAULT_JOINT_WAVES`` was chosen; minutes).
+real flights (how ``batbench.sim.kinematics.DEFAULT_JOINT_WAVES`` was chosen; minutes),
+``--fit-legs`` to refit the hip and knee waves to the real legs.
 """
 
 from __future__ import annotations
@@ -78,6 +83,14 @@ ANGLES = ("humerus_elevation", "wrist_elevation", "tip_elevation", "elbow", "wri
 # flight 03 is hidden for 18-33 frames once a wingbeat, near the top of the stroke).
 SEGMENT_ON = "d5_mcp_elevation"
 LAGGED = ("elbow", "wrist", "wrist_elevation", "tip_elevation")     # lag behind the humerus
+# The legs, from the markers both have (no hip marker in the real data): ``knee`` is the angle
+# rear-knee-ankle (rear: the lumbar marker, bat52's body_rear, both dorsal over the pelvis),
+# the elevations are those of rear->knee, knee->ankle (the shank) and rear->ankle. The real
+# knee is seen for a whole wingbeat only now and then (1-3 wingbeats in three flights, none in
+# flight 02), so the legs are compared on their span over the flight (5th to 95th
+# percentile of the frames), which needs no whole wingbeat.
+LEG_ANGLES = ("knee", "knee_elevation", "shank_elevation", "ankle_elevation")
+LEG_LAGGED = ("knee_elevation", "ankle_elevation")
 # bone name -> (marker a, marker b, bat52 segment whose length it spans)
 BONES = {"humerus": ("shoulder", "elbow", "humerus"), "forearm": ("elbow", "wrist", "radius"),
          "d3_metacarpal": ("wrist", "d3_mcp", "d3_metacarpal"),
@@ -192,7 +205,8 @@ def _elevation(origin, point, rear, front):
 
 
 def angle_signals(flight: Flight3D) -> dict:
-    """Every angle of :data:`ANGLES` over the frames, degrees, ``(n_frame,)`` each."""
+    """Every angle of :data:`ANGLES` and :data:`LEG_ANGLES` over the frames, degrees,
+    ``(n_frame,)`` each (NaN where a marker is missing)."""
     m = {k: _fill_gaps(v) for k, v in flight.xyz.items()}
     nan = np.full(next(iter(m.values())).shape[0], np.nan)
     body = (m["rear"], m["front"])
@@ -205,6 +219,13 @@ def angle_signals(flight: Flight3D) -> dict:
            "elbow": _angle(m["shoulder"], m["elbow"], m["wrist"]),
            "wrist": _angle(m["elbow"], m["wrist"], m["d5_mcp"]) if "d5_mcp" in m else nan,
            "hand": _angle(m["elbow"], m["wrist"], m["d3_tip"]) if "d3_tip" in m else nan}
+    legs = "knee" in m and "ankle" in m
+    out.update({
+        "knee": _angle(m["rear"], m["knee"], m["ankle"]) if legs else nan,
+        "knee_elevation": _elevation(m["rear"], m["knee"], *body) if legs else nan,
+        "shank_elevation": _elevation(m["knee"], m["ankle"], *body) if legs else nan,
+        "ankle_elevation": (_elevation(m["rear"], m["ankle"], *body) if "ankle" in m
+                            else nan)})
     return out
 
 
@@ -257,6 +278,14 @@ def _lag(reference, signal):
     return float((shift / a.size + 0.5) % 1.0 - 0.5)
 
 
+def _span(x, min_frames=50):
+    """5th to 95th percentile of ``x`` over its finite frames (NaN with fewer than
+    ``min_frames``), degrees."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.ptp(np.percentile(x, [5, 95]))) if x.size >= min_frames else float("nan")
+
+
 def measure(flight: Flight3D) -> dict:
     """Every measure of one flight (see the module docstring): a dict of plain floats.
 
@@ -267,7 +296,8 @@ def measure(flight: Flight3D) -> dict:
         the :data:`SEGMENT_ON` elevation); ``downstroke_fraction`` and
         ``d5_downstroke_fraction`` (top to the lowest point of the wrist's and of the d5 mcp's
         elevation, over the wingbeat); ``range_deg`` and ``mean_deg`` per angle
-        (median over wingbeats); ``lag_cycles`` per lagged angle (median over wingbeats);
+        (median over wingbeats); ``span_deg`` per angle (5th to 95th percentile over the
+        frames); ``lag_cycles`` per lagged angle (median over wingbeats);
         ``bone_cm`` and ``bone_sd_cm`` (mean and sd over frames of each bone's marker
         distance); ``proportion`` (each bone's mean over the forearm's).
     """
@@ -276,7 +306,7 @@ def measure(flight: Flight3D) -> dict:
     periods = np.diff(tops)
     ranges = {k: [] for k in signals}
     means = {k: [] for k in signals}
-    lags = {k: [] for k in LAGGED}
+    lags = {k: [] for k in LAGGED + LEG_LAGGED}
     down, down_d5 = [], []
     for start, stop in zip(tops[:-1], tops[1:], strict=True):
         cyc = {k: _cycle(v, start, stop) for k, v in signals.items()}
@@ -289,7 +319,7 @@ def measure(flight: Flight3D) -> dict:
         if cyc[SEGMENT_ON] is not None:
             down_d5.append(np.argmin(cyc[SEGMENT_ON]) / N_RESAMPLE)
         ref = cyc["humerus_elevation"]
-        for k in LAGGED:
+        for k in lags:
             if ref is not None and cyc[k] is not None:
                 lags[k].append(_lag(ref, cyc[k]))
     amp = np.array(ranges[SEGMENT_ON])
@@ -317,6 +347,7 @@ def measure(flight: Flight3D) -> dict:
         "d5_downstroke_fraction": med(down_d5),
         "range_deg": {k: med(v) for k, v in ranges.items()},
         "mean_deg": {k: med(v) for k, v in means.items()},
+        "span_deg": {k: _span(v) for k, v in signals.items()},
         "lag_cycles": {k: med(v) for k, v in lags.items()},
         "bone_cm": bone_cm,
         "bone_sd_cm": bone_sd,
@@ -344,6 +375,9 @@ def _rows(results):
     rows += [(f"range {k} (deg)", ("range_deg", k)) for k in ANGLES]
     rows += [(f"mean {k} (deg)", ("mean_deg", k)) for k in ANGLES]
     rows += [(f"lag {k} behind humerus (cycles)", ("lag_cycles", k)) for k in LAGGED]
+    rows += [(f"span {k} over the flight (deg)", ("span_deg", k)) for k in LEG_ANGLES]
+    rows += [(f"mean {k} (deg)", ("mean_deg", k)) for k in LEG_ANGLES]
+    rows += [(f"lag {k} behind humerus (cycles)", ("lag_cycles", k)) for k in LEG_LAGGED]
     rows += [(f"skin sd {b} (cm)", ("bone_sd_cm", b)) for b in BONES]
     rows += [(f"{b} / forearm", ("proportion", b)) for b in BONES if b != "forearm"]
     return rows
@@ -387,8 +421,9 @@ def print_table(rows, groups, model_prop) -> None:
 
 # ----------------------------------------------------------------------------- figure
 def figure(groups: dict, model_prop: dict, path) -> None:
-    """Panels: angle ranges, phase lags, wingbeat variation, skin motion, proportions and the
-    wrist elevation over one wingbeat, real flights against simulated seeds."""
+    """Panels: angle ranges, phase lags, wingbeat variation, the legs' spans, skin motion,
+    proportions, the d5 mcp elevation over each wingbeat and the knee angle over a flight,
+    real flights against simulated seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -397,7 +432,7 @@ def figure(groups: dict, model_prop: dict, path) -> None:
     colours = {"real": "k", "simulated": "tab:blue", "before": "tab:orange"}
     labels = {"real": "real C. brachyotis (4 flights)", "simulated": "simulator (seeds)",
               "before": "simulator before issue 11"}
-    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5))
+    fig, axes = plt.subplots(2, 4, figsize=(19, 8.5))
     offsets = np.linspace(-0.25, 0.25, len(groups))
 
     def strip(ax, keys, getter, title, ylabel):
@@ -412,7 +447,7 @@ def figure(groups: dict, model_prop: dict, path) -> None:
 
     strip(axes[0, 0], ANGLES, lambda r, k: r["range_deg"][k],
           "range per wingbeat (median)", "degrees")
-    strip(axes[0, 1], LAGGED, lambda r, k: r["lag_cycles"][k],
+    strip(axes[0, 1], LAGGED + LEG_LAGGED, lambda r, k: r["lag_cycles"].get(k, np.nan),
           "lag behind humerus elevation", "fraction of a wingbeat")
     axes[0, 1].axhline(0, color="0.8", lw=0.8)
     strip(axes[0, 2], ("period_cv", "amplitude_cv", "downstroke_fraction",
@@ -437,6 +472,17 @@ def figure(groups: dict, model_prop: dict, path) -> None:
     ax.set_title("d5 mcp elevation over each wingbeat (one flight each)", fontsize=10)
     ax.set_xlabel("fraction of the wingbeat from the top")
     ax.set_ylabel("degrees")
+    strip(axes[0, 3], LEG_ANGLES, lambda r, k: r["span_deg"].get(k, np.nan),
+          "legs: span over the flight (5th-95th pct)", "degrees")
+    ax = axes[1, 3]
+    for g, knee in _example_knees.items():
+        t = np.arange(knee.size)
+        ax.plot(t, knee - np.nanmedian(knee), color=colours.get(g, "grey"), lw=1,
+                label=labels.get(g, g))
+    ax.set_title("rear-knee-ankle angle about its median (one flight each)", fontsize=10)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("degrees")
+    ax.legend(fontsize=7, loc="upper right")
     axes[0, 0].legend(fontsize=8, loc="upper right")
     fig.suptitle("Simulated flights against real Cynopterus brachyotis (brown_bat_3d), "
                  "from 3D markers only; real frame rate assumed 1000 fps", fontsize=11)
@@ -446,6 +492,7 @@ def figure(groups: dict, model_prop: dict, path) -> None:
 
 
 _example_cycles: dict = {}
+_example_knees: dict = {}           # group -> the knee angle over the first 400 frames
 
 
 def _collect_cycles(group, flight):
@@ -457,6 +504,7 @@ def _collect_cycles(group, flight):
         if c is not None:
             cycles.append((c, None))
     _example_cycles.setdefault(group, []).extend(cycles)
+    _example_knees.setdefault(group, signals["knee"][:400])
 
 
 # ----------------------------------------------------------------------------- fit
@@ -503,33 +551,7 @@ def fit_joint_waves(real_results, *, start="default", n_frames=450, rounds=2):
     -------
     joint_waves, downstroke_fraction, residuals : tuple, float, dict
     """
-    from dataclasses import replace
-
-    from scipy.optimize import least_squares, minimize
-
-    from batbench.errors import InputError
-    from batbench.model import load
-    from batbench.sim import FlightConfig, wingbeat
-
-    model = load("bat52")
-    names = list(model.marker_names)
-    target = np.array([np.nanmean([_get(r, p) for r in real_results]) for p, _ in FIT_TARGETS])
-    scale = np.array([w for _, w in FIT_TARGETS])
-    base = FlightConfig(frequency=9.0, period_cv=0.0, amplitude_cv=0.0)
-
-    def residuals(x):
-        waves, down = _fit_waves(x)
-        try:
-            config = replace(base, joint_waves=waves,
-                             downstroke_fraction=float(np.clip(down, 0.35, 0.65)))
-            flight = wingbeat(model, n_frames, config=config)
-        except InputError:                              # a joint limit: far off
-            return np.full(target.size, 50.0)
-        xyz = model.marker_positions(flight.q)
-        m = measure(Flight3D("fit", config.fps, {k: xyz[:, names.index(v)]
-                                                 for k, v in SIM_NAMES.items()}))
-        return np.nan_to_num((np.array([_get(m, p) for p, _ in FIT_TARGETS]) - target)
-                             / scale, nan=50.0)
+    from batbench.sim import FlightConfig
 
     if start == "classic":
         x = np.array([8.0, 50.0, 5.0, 18.0, np.pi, 5.0, 18.0, 0.5 * np.pi, 22.0, 22.0,
@@ -542,15 +564,108 @@ def fit_joint_waves(real_results, *, start="default", n_frames=450, rounds=2):
         for name in FIT_JOINTS[1:]:
             x += [w[name].mean, w[name].amplitude[0], w[name].peak[0]]
         x = np.array(x + [FlightConfig().downstroke_fraction])
+    return _fit(real_results, FIT_TARGETS, x, _fit_waves, n_frames=n_frames, rounds=rounds)
+
+
+# The legs' fit: amplitude and peak phase of hip flexion, hip abduction and knee flexion (their
+# means stay: the real data has no hip marker, and where its lumbar marker sits over the
+# pelvis is not known, so the legs' mean elevations and knee angle are not comparable between
+# the two; their spans and timing are).
+LEG_FIT_TARGETS = ([(("span_deg", k), 4.0) for k in LEG_ANGLES]
+                   + [(("lag_cycles", k), 0.05) for k in LEG_LAGGED])
+LEG_FIT_JOINTS = ("hip_flexion", "hip_abduction", "knee_flexion")
+
+
+LEG_MAX_AMPLITUDE = 35.0    # deg: hip swings within their limits under a 1.3 stroke gain
+
+
+def _leg_waves(x):
+    """The shipped joint table with (amplitude, peak) of :data:`LEG_FIT_JOINTS` from ``x``;
+    amplitudes clipped to :data:`LEG_MAX_AMPLITUDE`, and the knee's mean at least 1.5 times
+    its amplitude (the knee does not hyperextend: its limit is 0)."""
+    from batbench.sim import FlightConfig
+    from batbench.sim.kinematics import DEFAULT_JOINT_WAVES, JointWave
+
+    waves = dict(DEFAULT_JOINT_WAVES)
+    for k, name in enumerate(LEG_FIT_JOINTS):
+        amplitude = float(np.clip(x[2 * k], 0.0, LEG_MAX_AMPLITUDE))
+        mean = waves[name].mean
+        if name == "knee_flexion":
+            mean = max(mean, 1.5 * amplitude)
+        waves[name] = JointWave(mean, (amplitude,), (float(x[2 * k + 1]),))
+    return tuple(waves.items()), FlightConfig().downstroke_fraction
+
+
+def fit_leg_waves(real_results, *, n_frames=450, rounds=2):
+    """Least squares of :data:`LEG_FIT_TARGETS` (spans and lags of the legs) between a flight
+    without variation at 9 Hz and the mean of the real flights, from the shipped table: how
+    the legs of :data:`batbench.sim.kinematics.DEFAULT_JOINT_WAVES` were chosen.
+
+    Returns
+    -------
+    joint_waves, downstroke_fraction, residuals : tuple, float, dict
+    """
+    from batbench.sim.kinematics import DEFAULT_JOINT_WAVES
+
+    w = dict(DEFAULT_JOINT_WAVES)
+    x = np.array([v for name in LEG_FIT_JOINTS
+                  for v in (w[name].amplitude[0], w[name].peak[0])])
+    return _fit(real_results, LEG_FIT_TARGETS, x, _leg_waves, n_frames=n_frames,
+                rounds=rounds)
+
+
+def _fit(real_results, targets, x, waves_of, *, n_frames, rounds):
+    """Minimise the scaled differences of ``targets`` (``[(key path, scale)]``) between a
+    flight of the joint table ``waves_of(x)`` and the mean of the real flights."""
+    from dataclasses import replace
+
+    from scipy.optimize import least_squares, minimize
+
+    from batbench.errors import InputError
+    from batbench.model import load
+    from batbench.sim import FlightConfig, wingbeat
+
+    model = load("bat52")
+    names = list(model.marker_names)
+    target = np.array([np.nanmean([_get(r, p) for r in real_results]) for p, _ in targets])
+    scale = np.array([w for _, w in targets])
+    base = FlightConfig(frequency=9.0, period_cv=0.0, amplitude_cv=0.0)
+
+    def residuals(x):
+        waves, down = waves_of(x)
+        try:
+            config = replace(base, joint_waves=waves,
+                             downstroke_fraction=float(np.clip(down, 0.35, 0.65)))
+            flight = wingbeat(model, n_frames, config=config)
+        except InputError:                              # a joint limit: far off
+            return np.full(target.size, 50.0)
+        xyz = model.marker_positions(flight.q)
+        m = measure(Flight3D("fit", config.fps, {k: xyz[:, names.index(v)]
+                                                 for k, v in SIM_NAMES.items()}))
+        return np.nan_to_num((np.array([_get(m, p) for p, _ in targets]) - target)
+                             / scale, nan=50.0)
+
     x = least_squares(residuals, x, diff_step=1e-2, max_nfev=300).x
     for _ in range(rounds):
         x = minimize(lambda v: 0.5 * np.sum(residuals(v) ** 2), x, method="Nelder-Mead",
                      options=dict(maxfev=2500, xatol=1e-3, fatol=1e-4, adaptive=True)).x
         x = least_squares(residuals, x, diff_step=1e-3, x_scale="jac", max_nfev=300).x
-    waves, down = _fit_waves(x)
+    waves, down = waves_of(x)
     r = residuals(x) * scale
-    return waves, down, {".".join(p): float(v) for (p, _), v in zip(FIT_TARGETS, r,
-                                                                    strict=True)}
+    return waves, down, {".".join(p): float(v) for (p, _), v in zip(targets, r, strict=True)}
+
+
+def _print_fit(waves, joints, residual) -> dict:
+    """Print a fitted table's ``joints`` and the residuals; return them for the JSON."""
+    for name, w in waves:
+        if name in joints:
+            print(f"  {name}: mean {w.mean:.1f}, amplitude {np.round(w.amplitude, 1)}, "
+                  f"peak {np.round(w.peak, 2)} rad")
+    print("fit residuals (simulated - real):",
+          ", ".join(f"{k} {v:+.3f}" for k, v in residual.items()))
+    return {"residuals": residual,
+            "joint_waves": {n: {"mean": w.mean, "amplitude": list(w.amplitude),
+                                "peak": list(w.peak)} for n, w in waves if n in joints}}
 
 
 # ----------------------------------------------------------------------------- main
@@ -572,12 +687,17 @@ def main(argv=None) -> dict:
                              "starting from the shipped (default) or the classic table, and "
                              "print them (minutes; how kinematics.DEFAULT_JOINT_WAVES was "
                              "chosen)")
+    parser.add_argument("--fit-legs", action="store_true",
+                        help="fit the hip and knee waves to the real legs' spans and timing "
+                             "and print them (a minute; how the legs of "
+                             "kinematics.DEFAULT_JOINT_WAVES were chosen)")
     args = parser.parse_args(argv)
     if not Path(args.real).is_dir():
         print(f"real data not found: {args.real} is absent (it sits beside the repository)",
               file=sys.stderr)
         raise SystemExit(2)
     _example_cycles.clear()
+    _example_knees.clear()
     flights = {"real": real_flights(args.real, y_up=not args.y_down),
                "simulated": [simulated_flight(s, args.frames) for s in args.seeds]}
     if args.before:
@@ -596,16 +716,10 @@ def main(argv=None) -> dict:
     if args.fit:
         waves, down, residual = fit_joint_waves(groups["real"], start=args.fit)
         print(f"fitted downstroke_fraction {down:.3f}")
-        for name, w in waves:
-            if name in FIT_JOINTS:
-                print(f"  {name}: mean {w.mean:.1f}, amplitude {np.round(w.amplitude, 1)}, "
-                      f"peak {np.round(w.peak, 2)} rad")
-        print("fit residuals (simulated - real):",
-              ", ".join(f"{k} {v:+.3f}" for k, v in residual.items()))
-        report["fit"] = {"downstroke_fraction": down, "residuals": residual,
-                         "joint_waves": {n: {"mean": w.mean, "amplitude": list(w.amplitude),
-                                             "peak": list(w.peak)}
-                                         for n, w in waves if n in FIT_JOINTS}}
+        report["fit"] = dict(_print_fit(waves, FIT_JOINTS, residual), downstroke_fraction=down)
+    if args.fit_legs:
+        waves, _, residual = fit_leg_waves(groups["real"])
+        report["fit_legs"] = _print_fit(waves, LEG_FIT_JOINTS, residual)
     if args.json:
         print(json.dumps(report))
     return report

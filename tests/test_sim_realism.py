@@ -64,6 +64,32 @@ def test_measures_of_a_classic_flight_are_its_settings(sr):
     assert m["proportion"] == pytest.approx(sr.model_proportions(), rel=1e-6)
 
 
+def test_span_of_a_sinusoid(sr):
+    """The 5th-95th percentile span of ``A cos`` over whole cycles is ``2 A cos(0.05 pi)``."""
+    t = np.arange(1000)
+    assert sr._span(12.0 * np.cos(2 * np.pi * t / 100)) == pytest.approx(
+        24.0 * np.cos(0.05 * np.pi), rel=1e-2)
+    assert np.isnan(sr._span(np.full(1000, np.nan)))          # never seen: no span
+
+
+def test_leg_measures_follow_the_knee(sr):
+    """With the hip still, the knee's wave alone moves the rear-knee-ankle angle and the
+    shank, not the knee's elevation (the femur does not move), and twice the knee amplitude
+    moves the angle about twice as far."""
+    def legs(knee_amplitude):
+        waves = tuple((n, w if n != "knee_flexion" else w.__class__(40.0, (knee_amplitude,),
+                                                                     w.peak))
+                      for n, w in FlightConfig.classic().joint_waves)
+        waves = tuple((n, w.__class__(w.mean) if n.startswith("hip") else w) for n, w in waves)
+        flight3d, _ = _sim_flight(sr, FlightConfig.classic(joint_waves=waves), 300)
+        return sr.measure(flight3d)["span_deg"]
+    small, large = legs(8.0), legs(16.0)
+    assert small["knee_elevation"] < 0.5 and large["knee_elevation"] < 0.5
+    assert small["knee"] > 5.0 and small["shank_elevation"] > 5.0
+    assert large["knee"] == pytest.approx(2 * small["knee"], rel=0.15)
+    assert large["shank_elevation"] == pytest.approx(2 * small["shank_elevation"], rel=0.15)
+
+
 def test_measured_variation_follows_the_config(sr):
     periods, amplitudes = [], []
     for seed in range(6):
@@ -141,6 +167,12 @@ def simulated(sr):
     (("mean_deg", "wrist"), 10.0),
     (("lag_cycles", "elbow"), 0.05),
     (("lag_cycles", "wrist"), 0.05),
+    (("span_deg", "knee"), 8.0),
+    (("span_deg", "knee_elevation"), 6.0),
+    (("span_deg", "shank_elevation"), 8.0),
+    (("span_deg", "ankle_elevation"), 8.0),
+    (("lag_cycles", "knee_elevation"), 0.1),
+    (("lag_cycles", "ankle_elevation"), 0.1),
 ])
 def test_default_simulator_is_near_the_real_bats(real, simulated, path, tolerance):
     """Defaults within ``tolerance`` of the real flights' mean, on measures where the classic

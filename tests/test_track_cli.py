@@ -128,7 +128,10 @@ def test_track_twelve_markers_and_a_custom_body_marker(sequence, dltdv_files, tm
     text = capsys.readouterr().out
     assert "personalised on" in text and "starting at frame" in text
     ds = open_track(out)
-    assert int(ds.q.notnull().all("dof").sum()) == 40 and int(ds.diverged.sum()) <= 2
+    # every frame tracked; a few may fail the innovation gate (3 of 40 since the shipped prior
+    # learned the realistic legs: the sample is a classic flight, knee at 20 +- 10 degrees,
+    # where the prior now expects 40 +- 28, and no knee marker is in this set)
+    assert int(ds.q.notnull().all("dof").sum()) == 40 and int(ds.diverged.sum()) <= 4
     assert "front" in ds.marker.values
     # the markers, the custom one too, follow the truth; (its offset in the body frame is not
     # compared: without body markers of the model, the body's pitch about the shoulders is

@@ -158,6 +158,13 @@ CLASSIC_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = (
 # wingbeat behind the humerus, classic 0.25). The digits' table was left as it was: bat52's
 # hand is 1.6 times the real one's relative to the forearm, so fitting the digits to the
 # wingtip would bend them to make up for the model's proportions.
+# The legs (hip flexion and abduction, knee flexion) are fitted the same way to the legs'
+# spans over a flight and their timing (`python benchmarks/sim_realism.py --fit-legs`; the
+# real data has no hip marker, so the means stay but the knee's, raised so that it never
+# reaches its 0 limit): the classic legs swung 6-13 degrees (rear-knee-ankle angle, knee,
+# shank and ankle elevations) where the real ones swing 17-57, and 0.2 wingbeat early; a leg
+# that barely moves also hides its own geometry from personalisation (the hip's centre and
+# the femur's length are seen through the arc of the knee and ankle markers).
 _ELBOW_FOLD = 4.19           # phase of maximum elbow flexion (classic: _FOLD = 4.71)
 _WRIST_FOLD = 5.00           # phase of maximum wrist flexion (classic: _FOLD + _LAG = 5.03)
 DEFAULT_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = tuple(
@@ -166,6 +173,9 @@ DEFAULT_JOINT_WAVES: tuple[tuple[str, JointWave], ...] = tuple(
             "shoulder_pronation": JointWave(-5.0, (30.0,), (3.32,)),
             "elbow_flexion": JointWave(66.0, (24.0,), (_ELBOW_FOLD,)),
             "wrist_flexion": JointWave(63.0, (30.0, 4.0), (_WRIST_FOLD, _WRIST_FOLD / 2)),
+            "hip_flexion": JointWave(10.0, (24.0,), (2.8,)),
+            "hip_abduction": JointWave(10.0, (24.0,), (2.1,)),
+            "knee_flexion": JointWave(40.0, (26.0,), (4.57,)),
             }.get(name, wave))
     for name, wave in CLASSIC_JOINT_WAVES)
 
