@@ -35,6 +35,12 @@ Usage: ``python benchmarks/marker_accuracy.py [--seeds 11 12] [--frames 240]
 [--variants shipped paper pose-prior] [--kinds "as trained" "legs shifted"] [--mismatch]
 [--oracle] [--no-twelve] [--no-sample] [--json]``
 
+Each mismatched flight also reports, per tip hinge (knee; the d3-d5 PIP joints), the part of
+its angle that no recording shows (:func:`hinge_floor`): a marker's offset in its bone's
+bending plane at the end of a bone that carries nothing else is, in every pose, a constant
+turn of that hinge, so the error there is what the offset prior leaves (about offset sd / bone
+length: 7 degrees at bat52's 24 mm tibia with 3 mm offsets). It bounds the worst joint.
+
 ``--oracle`` adds each mismatched flight tracked with its true animal given (true bone lengths
 and marker offsets, ``--animal`` as a user gives a known animal): the floor that a perfect
 personalisation would reach, which tells the error of personalisation from the error of
@@ -121,6 +127,32 @@ def true_animal(truth, model_name="bat52"):
     return model.personalised(lengths=lengths, marker_offsets=offsets / model.scale)
 
 
+def hinge_floor(truth, model_name="bat52"):
+    """The part of each tip hinge's angle that no recording shows (degrees, per angle).
+
+    A bone that ends in a marker and turns on one hinge (tibia: knee; the d3-d5 distal
+    phalanges: PIP): that marker's offset in the bone's bending plane is the same, in every
+    pose, as a constant turn of the hinge (``tests/test_personalise.py``). An estimator that
+    keeps the offset's bending component at its prior's centre (zero) reads the hinge off by
+    the angle of the true marker about the bone's axis: returned for each such angle, from
+    the truth's lengths and offsets."""
+    model = load(model_name)
+    out = {}
+    for seg, markers in length_redundant_markers(model).items():
+        segment = model.segments[seg]
+        if len(segment.dof_names) != 1:
+            continue                        # the thumb: two angles share one marker
+        hinge = segment.axes[0]
+        length = float(truth.segment_length.sel(segment=segment.name))
+        for m in markers:
+            name = model.marker_names[m]
+            v = np.array([length, 0.0, 0.0]) + truth.marker_offset.sel(marker=name).values
+            side = name.split("_")[0]
+            out[f"{side}_{segment.dof_names[0]}"] = float(np.degrees(np.arctan2(
+                np.cross([1.0, 0.0, 0.0], v) @ hinge, v[0])))
+    return out
+
+
 def evaluate_mismatch(path, *, markers=None, oracle=False):
     """A mismatched flight tracked with personalisation (all markers, or a subset, no clicks);
     ``oracle``: given the true animal instead (what personalisation could at best reach)."""
@@ -175,6 +207,7 @@ def evaluate_mismatch(path, *, markers=None, oracle=False):
         "restarts": int(ds.restarted.sum()),
         "tracked_every_frame": bool(ds.q.notnull().all()),
         "seconds": elapsed,
+        "unidentifiable_hinge_deg": hinge_floor(truth),
     }
 
 
@@ -286,6 +319,8 @@ def main(argv=None):
                           f"{r['diverged_frames']}, restarts {r['restarts']}")
                     print("    per joint, filtered RMS > 3 deg: " + ", ".join(
                         f"{k} {v:.1f}" for k, v in r["filtered"]["per_joint"].items() if v > 3))
+                    print("    tip hinges' part no recording shows (deg): " + ", ".join(
+                        f"{k} {v:+.1f}" for k, v in r["unidentifiable_hinge_deg"].items()))
     summary = {
         "mismatched": mismatched,
         "median_frames_per_second": float(np.median([r["frames_per_second"] for r in results]))

@@ -162,3 +162,39 @@ def test_what_no_data_sees_keeps_its_prior(mismatched):
         rel_d = 0.003 / np.sqrt(2) / MODEL.default_lengths[i]      # both sides' tip markers
         floor = 0.15 * rel_d / np.hypot(0.15, rel_d)
         assert p.lengths_std[i] / p.lengths[i] > 0.95 * floor, name
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+@pytest.mark.parametrize("segment, joint, marker", [
+    ("tibia", "knee_flexion", "ankle"), ("d3_phalanx2", "d3_pip_flexion", "d3_tip")])
+def test_a_tip_markers_bending_offset_is_a_constant_hinge_angle(side, segment, joint, marker):
+    """Why no recording tells a hinge's constant part at a bone that ends in a marker: moving
+    that marker in its bone's bending plane is the same, in every pose, as turning the hinge
+    by a constant angle (and changing the bone's length). Every marker lands on the same
+    point in every frame, so personalisation's prior on the offset is all that splits them;
+    with 3 mm offsets on bat52's 24 mm tibia that is about 7 degrees of knee (README,
+    "What a recording can tell about the animal")."""
+    from batbench.model.rotations import axis_angle_to_matrix
+
+    model = load("bat52")
+    rng = np.random.default_rng(5)
+    seg = model.segment_names.index(segment)
+    hinge = model.segments[seg].axes[0]
+    length = model.default_lengths[seg] * model.scale
+    m = model.marker_names.index(f"{side}_{marker}")
+    offsets = np.zeros((model.n_marker, 3))
+    offsets[m] = [0.001, 0.0, -0.002]
+    delta = np.radians(6.0)
+    moved = offsets.copy()
+    bone = np.array([length, 0.0, 0.0])
+    moved[m] = axis_angle_to_matrix(hinge, -delta) @ (bone + offsets[m]) - bone
+    q = np.zeros((20, model.n_q))
+    q[:, model.quaternion_slice] = [1.0, 0.0, 0.0, 0.0]        # scalar first
+    q[:, model.joint_slice] = np.radians(rng.uniform(-15, 15, (20, model.n_q - 7)))
+    turned = q.copy()
+    turned[:, model.dof_names.index(f"{side}_{joint}")] += delta
+    np.testing.assert_allclose(model.marker_positions(turned, offsets=moved),
+                               model.marker_positions(q, offsets=offsets), atol=1e-12)
+    # the offset moved in the plane only, and by a millimetre or more: a real difference
+    assert abs(moved[m] @ hinge - offsets[m] @ hinge) < 1e-12
+    assert np.linalg.norm(moved[m] - offsets[m]) > 1e-3
