@@ -601,6 +601,13 @@ def fit_leg_waves(real_results, *, n_frames=450, rounds=2):
     without variation at 9 Hz and the mean of the real flights, from the shipped table: how
     the legs of :data:`batbench.sim.kinematics.DEFAULT_JOINT_WAVES` were chosen.
 
+    Six parameters against six targets, and the hip and the knee trade against each other:
+    exact fits lie along a valley. The shipped legs are one point of it, rounded (from hip
+    flexion and abduction 20 degrees, knee 30, one round; residuals 1.5-2.9 degrees on the
+    spans); from the shipped table the fit goes to hip flexion 25, abduction 28 and knee 15
+    degrees with every residual near 0. The real data, without a hip marker, cannot choose
+    between them: read the output as one plausible leg, not the animal's.
+
     Returns
     -------
     joint_waves, downstroke_fraction, residuals : tuple, float, dict
