@@ -198,3 +198,31 @@ def test_a_tip_markers_bending_offset_is_a_constant_hinge_angle(side, segment, j
     # the offset moved in the plane only, and by a millimetre or more: a real difference
     assert abs(moved[m] @ hinge - offsets[m] @ hinge) < 1e-12
     assert np.linalg.norm(moved[m] - offsets[m]) > 1e-3
+
+
+def test_hinge_floor_reads_the_turn_a_bending_offset_stands_for(benchmarks):
+    """``marker_accuracy.hinge_floor`` on a true animal whose left ankle sits where a 6 degree
+    turn of the knee would put it (the construction of the test above): an estimator keeping
+    the offset at zero reads the knee 6 degrees low there, and exactly right elsewhere."""
+    import xarray as xr
+
+    from batbench.model.rotations import axis_angle_to_matrix
+
+    ma = benchmarks("marker_accuracy")
+    model = load("bat52")
+    seg = model.segment_names.index("tibia")
+    lengths = model.default_lengths * model.scale
+    offsets = np.zeros((model.n_marker, 3))
+    bone = np.array([lengths[seg], 0.0, 0.0])
+    offsets[model.marker_names.index("left_ankle")] = (
+        axis_angle_to_matrix(model.segments[seg].axes[0], -np.radians(6.0)) @ bone - bone)
+    truth = xr.Dataset({
+        "segment_length": ("segment", lengths),
+        "marker_offset": (("marker", "xyz_axis"), offsets)},
+        coords={"segment": list(model.segment_names), "marker": list(model.marker_names)})
+    floor = ma.hinge_floor(truth)
+    assert set(floor) == {f"{s}_{j}" for s in ("left", "right")
+                          for j in ("knee_flexion", "d3_pip_flexion", "d4_pip_flexion",
+                                    "d5_pip_flexion")}
+    assert floor.pop("left_knee_flexion") == pytest.approx(-6.0, abs=1e-9)
+    assert np.allclose(list(floor.values()), 0.0)
