@@ -291,3 +291,19 @@ def test_custom_markers_ride_on_their_segment():
         MODEL.with_custom_markers([("x", "left_wing", None)])
     with pytest.raises(ModelError, match="already has a marker"):
         MODEL.with_custom_markers([("left_wrist", "body", None)])
+
+
+def test_marker_rotations_are_the_frames_offsets_turn_with():
+    """An offset change ``d`` moves every marker by ``R @ d`` (scaled with the model), for
+    poses with any leading batch axes."""
+    model = load("bat52")
+    rng = np.random.default_rng(0)
+    q = np.tile(model.neutral(), (3, 2, 1))
+    q[..., model.joint_slice] += rng.normal(0.0, 0.3, q[..., model.joint_slice].shape)
+    q[..., model.quaternion_slice] = [0.9, 0.1, 0.2, 0.3]
+    R = model.marker_rotations(q)
+    assert R.shape == (3, 2, model.n_marker, 3, 3)
+    d = rng.normal(0.0, 1e-3, (model.n_marker, 3))
+    moved = model.marker_positions(q, offsets=model.offsets + d) - model.marker_positions(q)
+    np.testing.assert_allclose(moved, np.einsum("...mij,mj->...mi", R, d * model.scale),
+                               atol=1e-12)

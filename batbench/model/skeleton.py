@@ -473,6 +473,16 @@ class ArticulatedModel:
         world_tips = np.einsum("...ij,...j->...i", Rb, tips) + pb
         return world_rot, world_origins, world_tips
 
+    def marker_rotations(self, q, *, scale=None) -> np.ndarray:
+        """World rotation ``(..., n_marker, 3, 3)`` of each marker's segment frame (the body
+        frame for body markers): the frame its offset is written in, so a marker moves by
+        ``R @ d`` for an offset change ``d``. Lengths do not turn frames."""
+        rot, _, _ = self.forward_kinematics(q, scale=scale)        # (..., side, seg, 3, 3)
+        R_body, _ = self.body_pose(q)
+        frames = np.concatenate([rot.reshape(*rot.shape[:-4], -1, 3, 3),
+                                 R_body[..., None, :, :]], axis=-3)
+        return frames[..., self._marker_frame_index, :, :]         # -1: the body, last
+
     def joint_angles(self, q) -> np.ndarray:
         """Angles in :attr:`angle_names` order ``(..., n_angle)``, radians: body roll, pitch,
         yaw from the quaternion, then the joint angles as they are in ``q``."""

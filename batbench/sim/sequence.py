@@ -434,9 +434,7 @@ def _on_the_skin(model, lengths, scale: float, offsets: np.ndarray) -> np.ndarra
     if not bad.any():
         return offsets
     base = positions(np.zeros_like(offsets))
-    # offsets act linearly (a rotation into the body frame): its columns by finite steps
-    step = 1e-3
-    frame = np.stack([(positions(offsets + step * e) - at) / step for e in np.eye(3)], -1)
+    frame = model.marker_rotations(q0, scale=scale)               # segment -> body frame
     normal_body = base / axes**2
     normal = np.einsum("mji,mj->mi", frame, normal_body)          # into segment frames
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True)

@@ -45,7 +45,6 @@ from batbench.tracker.initialize import (
     drop_inconsistent_clicks,
     fit_initial_pose,
 )
-from batbench.tracker.skin import _marker_rotations
 
 __all__ = ["Personalisation", "personalise", "PersonalisationError", "length_redundant_markers"]
 
@@ -286,7 +285,7 @@ class _Problem:
             xyz = self.model.marker_positions(q, lengths=lengths, scale=scale,
                                               offsets=offsets)                 # (K, M, 3)
             f = self.free
-            rot = _marker_rotations(self.model, q, scale)[:, f]               # (K, F, 3, 3)
+            rot = self.model.marker_rotations(q, scale=scale)[:, f]           # (K, F, 3, 3)
             Jp = projection_jacobian(self.rig, xyz[:, f])                     # (K, C, F, 2, 3)
             d = np.einsum("kcfai,kfij->kcfaj", Jp, rot) * (
                 scale * self.model.scale * self.w[:, :, f])[..., None, None]

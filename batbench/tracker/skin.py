@@ -62,15 +62,6 @@ class SkinDrift:
     rate_std: np.ndarray
 
 
-def _marker_rotations(model, q, scale):
-    """World rotation ``(F, M, 3, 3)`` of each marker's segment frame."""
-    rot, _, _ = model.forward_kinematics(q, scale=scale)          # (F, side, seg, 3, 3)
-    R_body, _ = model.body_pose(q)
-    F = q.shape[0]
-    frames = np.concatenate([rot.reshape(F, -1, 3, 3), R_body[:, None]], axis=1)
-    return frames[:, model._marker_frame_index]                   # -1: the body, last
-
-
 def _moments(r, max_lag=10):
     """Random-walk rate ``q`` and measurement variance ``s`` of one series ``r (F,)``."""
     lags, values = [], []
@@ -205,7 +196,7 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
     sigma_c = np.where(np.isfinite(sigma_c), sigma_c,
                        np.nanmax(sigma_c) if np.isfinite(sigma_c).any() else np.nan)
     R = np.full((F, M, 3, 3), np.nan)
-    R[ok] = _marker_rotations(model, q[ok], None if scale is None else scale[ok])
+    R[ok] = model.marker_rotations(q[ok], scale=None if scale is None else scale[ok])
     resid = np.einsum("fmji,fmj->fmi", R, tri - marker_xyz)           # segment frame
     noise = np.einsum("fmai,fmab,fmbi->fmi", R, _triangulation_variance(rig, uv, tri, sigma_c),
                       R)                                              # its variance, per axis
