@@ -947,7 +947,7 @@ class Workbench:
     def _build_ui(self, inches):
         import ipywidgets as w
 
-        from batbench.viz import AngleTraces, CameraOverlay, Skeleton3D, marker_links
+        from batbench.viz import CameraOverlay, Skeleton3D, marker_links
 
         links = marker_links(self.model)
         self._figs, self._axes, self._overlays = [], [], []
@@ -967,7 +967,7 @@ class Workbench:
             fig.canvas.mpl_connect("key_press_event", self._on_key)
         self._traces_fig = self._figure((5.2, 1.2 + 1.1 * len(self._angles)))
         self._traces_fig.canvas.mpl_connect("button_press_event", self._on_trace_press)
-        self._make_traces(AngleTraces)
+        self._make_traces()
         self._fig3d = self._figure((3.6, 3.4))
         ax3 = self._fig3d.add_axes((0, 0, 1, 1), projection="3d")
         self._skeleton3d = Skeleton3D(ax3, self.model)
@@ -1039,7 +1039,7 @@ class Workbench:
         ])
         self.widget.add_class("batbench-workbench")
 
-    def _make_traces(self, cls=None):
+    def _make_traces(self):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.collections import LineCollection
         from matplotlib.figure import Figure
