@@ -31,6 +31,8 @@ __all__ = ["Workbench", "display_to_image", "image_to_display", "marker_state"]
 
 #: px of room left of each canvas for ipympl's toolbar (its buttons are 34 px wide in JupyterLab)
 TOOLBAR_GUTTER_PX = 38
+#: lines the status line always takes; a longer message scrolls inside them
+STATUS_LINES = 2
 
 #: angles shown by default in the traces (present in bat52; others fall back to the first three)
 DEFAULT_TRACES = ("left_elbow_flexion", "left_wrist_flexion", "left_knee_flexion")
@@ -894,9 +896,13 @@ class Workbench:
         if hasattr(self, "_status"):
             color = {"info": "#1b5e20", "warn": "#8a6d00", "error": "#b71c1c"}[
                 self._status_level]
-            self._status.value = (f"<span style='font-family:monospace'>"
+            # a box of fixed height: a message that wraps to another line (or stops
+            # wrapping) would move the views below it under the pointer, between the moment
+            # the user aims and the click (measured: 28 CSS px, 105 image px, in a browser)
+            self._status.value = (f"<div style='height:{STATUS_LINES * 20}px;line-height:20px;"
+                                  f"overflow-y:auto'><span style='font-family:monospace'>"
                                   f"{html.escape(self._frame_info())}</span> — <span style="
-                                  f"'color:{color}'>{html.escape(self._status_msg)}</span>")
+                                  f"'color:{color}'>{html.escape(self._status_msg)}</span></div>")
 
     def _frame_info(self) -> str:
         i = self._index(self.frame)

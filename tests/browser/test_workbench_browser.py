@@ -164,15 +164,27 @@ def shot(page, name):
     page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
 
 
-def click_image_pixel(page, kernel, camera, marker, uv):
-    """Click camera ``camera``'s canvas where the kernel's transform puts pixel ``uv``."""
+def canvas_boxes(page, n):
+    """Where the first ``n`` views' canvases are on the page (CSS px)."""
+    figures = page.locator(".batbench-workbench .jupyter-matplotlib-figure")
+    return [figures.nth(c).locator("canvas").last.bounding_box() for c in range(n)]
+
+
+def click_image_pixel(page, kernel, camera, marker, uv, boxes):
+    """Click camera ``camera``'s canvas where the kernel's transform puts pixel ``uv``.
+
+    ``boxes`` are the canvases' places when the workbench opened: the click is refused when
+    the view has moved since, since a person aiming at a marker would then miss it too (and
+    whether the browser has laid out the move before the click lands is a race).
+    """
     geo = json.loads(kernel.run(GEOMETRY.format(points={str(camera): {marker: [list(uv)]}})))
     g = geo[camera]
     x, y = g["points"][marker][0]
     css = (x / g["ratio"], (g["height"] - y) / g["ratio"])     # display: origin bottom-left
-    canvas = page.locator(".batbench-workbench .jupyter-matplotlib-figure").nth(camera) \
-        .locator("canvas").last
-    box = canvas.bounding_box()
+    box = canvas_boxes(page, camera + 1)[camera]
+    moved = max(abs(box[k] - boxes[camera][k]) for k in ("x", "y", "width", "height"))
+    assert moved < 0.5, f"camera {camera}'s view moved by {moved:.1f} CSS px: {boxes[camera]} " \
+        f"when the workbench opened, {box} now"
     x, y = box["x"] + css[0], box["y"] + css[1]
     # what the pointer is over there: the canvas, not the toolbar that fades in as the
     # pointer enters the figure
@@ -206,6 +218,7 @@ def test_initialise_step_correct_save_in_jupyterlab(lab):
             kernel.wait_for("wb.fitted", False)
             page.locator(".batbench-workbench").scroll_into_view_if_needed()
             shot(page, "01_opened")
+            boxes = canvas_boxes(page, 4)
 
             picker = page.locator(".batbench-workbench select:not([multiple])").first
             n = 0
@@ -217,7 +230,7 @@ def test_initialise_step_correct_save_in_jupyterlab(lab):
                     uv = seq.truth.uv.sel(frame=0).values[c, names.index(m)] + \
                         rng.normal(0.0, 1.0, 2)
                     intended[c, names.index(m)] = uv
-                    click_image_pixel(page, kernel, c, m, uv)
+                    click_image_pixel(page, kernel, c, m, uv, boxes)
                     n += 1
                     kernel.wait_for("len(wb.clicks)", n, timeout=30)
             shot(page, "02_clicked")
@@ -241,13 +254,14 @@ def test_initialise_step_correct_save_in_jupyterlab(lab):
             picker.select_option(index=names.index(marker))
             kernel.wait_for("wb.marker", marker)
             fix = seq.truth.uv.sel(frame=LAST, camera="cam1", marker=marker).values + [1.0, -1.0]
-            click_image_pixel(page, kernel, 1, marker, fix)
+            click_image_pixel(page, kernel, 1, marker, fix, boxes)
             kernel.wait_for("len(wb.tracker.corrections)", 1, timeout=30)
             shot(page, "05_corrected")
             page.locator(".batbench-workbench button", has_text="Save").click()
             saved = kernel.wait_for("str(wb.output) if wb.output.is_file() else None",
                                     str(lab["output"] / "result.nc"), timeout=60)
             shot(page, "06_saved")
+            assert canvas_boxes(page, 4) == boxes, "the views moved while the session went on"
             state = kernel.value(
                 "dict(clicked=[[float(x) for x in wb.tracker.ds.observed_uv.sel(frame=0)"
                 ".values[c, m]] for c in range(4) for m in range(32)], "
