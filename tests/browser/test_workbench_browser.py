@@ -164,10 +164,15 @@ def shot(page, name):
     page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
 
 
+def canvas_box(page, camera):
+    """Where camera ``camera``'s canvas is on the page (CSS px)."""
+    return page.locator(".batbench-workbench .jupyter-matplotlib-figure").nth(camera) \
+        .locator("canvas").last.bounding_box()
+
+
 def canvas_boxes(page, n):
     """Where the first ``n`` views' canvases are on the page (CSS px)."""
-    figures = page.locator(".batbench-workbench .jupyter-matplotlib-figure")
-    return [figures.nth(c).locator("canvas").last.bounding_box() for c in range(n)]
+    return [canvas_box(page, c) for c in range(n)]
 
 
 def click_image_pixel(page, kernel, camera, marker, uv, boxes):
@@ -181,7 +186,7 @@ def click_image_pixel(page, kernel, camera, marker, uv, boxes):
     g = geo[camera]
     x, y = g["points"][marker][0]
     css = (x / g["ratio"], (g["height"] - y) / g["ratio"])     # display: origin bottom-left
-    box = canvas_boxes(page, camera + 1)[camera]
+    box = canvas_box(page, camera)
     moved = max(abs(box[k] - boxes[camera][k]) for k in ("x", "y", "width", "height"))
     assert moved < 0.5, f"camera {camera}'s view moved by {moved:.1f} CSS px: {boxes[camera]} " \
         f"when the workbench opened, {box} now"
