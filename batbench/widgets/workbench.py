@@ -31,8 +31,8 @@ __all__ = ["Workbench", "display_to_image", "image_to_display", "marker_state"]
 
 #: px of room left of each canvas for ipympl's toolbar (its buttons are 34 px wide in JupyterLab)
 TOOLBAR_GUTTER_PX = 38
-#: lines the status line always takes; a longer message scrolls inside them
-STATUS_LINES = 2
+#: lines the status line always takes, and their height (px); a longer message scrolls inside
+STATUS_LINES, STATUS_LINE_PX = 2, 20
 
 #: angles shown by default in the traces (present in bat52; others fall back to the first three)
 DEFAULT_TRACES = ("left_elbow_flexion", "left_wrist_flexion", "left_knee_flexion")
@@ -899,8 +899,9 @@ class Workbench:
             # a box of fixed height: a message that wraps to another line (or stops
             # wrapping) would move the views below it under the pointer, between the moment
             # the user aims and the click (measured: 28 CSS px, 105 image px, in a browser)
-            self._status.value = (f"<div style='height:{STATUS_LINES * 20}px;line-height:20px;"
-                                  f"overflow-y:auto'><span style='font-family:monospace'>"
+            self._status.value = (f"<div style='height:{STATUS_LINES * STATUS_LINE_PX}px;"
+                                  f"line-height:{STATUS_LINE_PX}px;overflow-y:auto'>"
+                                  f"<span style='font-family:monospace'>"
                                   f"{html.escape(self._frame_info())}</span> — <span style="
                                   f"'color:{color}'>{html.escape(self._status_msg)}</span></div>")
 
