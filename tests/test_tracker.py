@@ -354,22 +354,54 @@ def test_restart_after_divergence_recovers_the_animal():
     uv[60:] = np.where(np.isfinite(uv[60:]), seq.rig.project(xyz), np.nan)
     obs["uv"] = (("frame", "camera", "marker", "uv_axis"), uv)
     tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps)
+    k, stop = tracker.config.restart_after, 90
     tracker.initialize()
-    ds = tracker.run(stop=90, progress=False)
+    ds = tracker.run(stop=stop, progress=False)
     restarted = np.flatnonzero(ds.restarted.values)
-    assert restarted.size == 1 and 60 < restarted[0] <= 60 + 2 * tracker.config.restart_after
+    assert restarted.size == 1 and 60 < restarted[0] <= 60 + 2 * k
     assert ds.diverged.values[60:restarted[0] + 1].all()
-    assert not ds.diverged.values[restarted[0] + 1:90].any()
-    assert np.nanmedian(ds.reprojection_error.values[restarted[0] + 1:90]) < 0.5
+    assert not ds.diverged.values[restarted[0] + 1:stop].any()
+    assert np.nanmedian(ds.reprojection_error.values[restarted[0] + 1:stop]) < 0.5
     assert any("re-initialised" in m for m in tracker.messages)
     smoothed = tracker.smooth()
-    assert int(smoothed.q.notnull().all("dof").sum()) == 90
-    # without restarts the same flight stays lost
+    assert int(smoothed.q.notnull().all("dof").sum()) == stop
+    # without restarts the same flight stays lost through the frames the restart recovered
+    after = slice(restarted[0] + 1, restarted[0] + 11)
     tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps,
                       config=TrackerConfig(restart_after=0))
     tracker.initialize()
-    ds = tracker.run(stop=90, progress=False)
-    assert ds.restarted.sum() == 0 and ds.diverged.values[80:90].sum() >= 5
+    ds = tracker.run(stop=stop, progress=False)
+    assert ds.restarted.sum() == 0 and ds.diverged.values[after].sum() >= 5
+    assert np.nanmedian(ds.reprojection_error.values[after]) > 0.5
+
+
+def test_a_filter_that_keeps_most_points_is_given_time_before_a_restart():
+    """Diverged frames with most points kept (a model that misfits the animal for a while)
+    restart only after a long run; frames whose points the gate mostly rejected (the animal
+    predicted elsewhere) restart after ``restart_after``."""
+    from batbench.tracker.restart import LONG_DIVERGED_RUN, lost_frames, restart_due
+
+    n = 40
+    diverged = np.zeros(n, int)
+    diverged[5:] = 1
+    rejected = np.where(diverged, 7, 0)            # 7 of 13 points rejected: not lost
+    kept_measurements = np.full(n, 12)
+    lost = lost_frames(diverged, rejected, kept_measurements)
+    assert not lost.any()
+
+    def due(i, lost):
+        return restart_due(diverged, i, init_index=0, restart_after=3, tried=[], lost=lost)
+
+    first = next(i for i in range(n) if due(i, lost))
+    assert first == 5 + LONG_DIVERGED_RUN - 1
+    rejected = np.where(diverged, 20, 0)           # 20 of 26: three quarters or more
+    lost = lost_frames(diverged, rejected, kept_measurements)
+    assert lost[5:].all() and not lost[:5].any()
+    assert next(i for i in range(n) if due(i, lost)) == 7
+    # a restart tried (or refused) waits restart_after frames before the next try
+    assert not restart_due(diverged, 8, init_index=0, restart_after=3, tried=[7], lost=lost)
+    assert restart_due(diverged, 10, init_index=0, restart_after=3, tried=[7], lost=lost)
+    assert not restart_due(diverged, 30, init_index=0, restart_after=0, tried=[], lost=lost)
 
 
 def test_smoother_cross_covariance_is_the_joint_posteriors(sequence):

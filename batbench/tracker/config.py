@@ -274,8 +274,11 @@ class TrackerConfig:
         flight forward from it, so no frame with data is left out (marker mode, a start on the
         data's own points; a start on clicks keeps its frame as the first).
     restart_after : int
-        After this many consecutive diverged frames the filter re-initialises from the frame's
-        own observations (recorded in ``restarted``); 0 never does.
+        After this many consecutive frames in which the filter has lost the animal (diverged,
+        with three quarters of the points or more rejected by the gate) the filter
+        re-initialises from the frame's own observations (recorded in ``restarted``); also
+        after 20 diverged frames in a row of any kind
+        (:data:`batbench.tracker.restart.LONG_DIVERGED_RUN`). 0 never does.
     noise_from_data : bool
         With personalisation, imported observations take each camera's 2D noise estimated
         from the recording (the bundle adjustment's residuals) instead of their own sigma.

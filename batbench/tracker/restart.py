@@ -2,7 +2,8 @@
 own points.
 
 :func:`divergence` flags a frame where the filter has lost the animal. After
-``TrackerConfig.restart_after`` frames in a row flagged as diverged, the tracker re-fits the
+``TrackerConfig.restart_after`` frames in a row whose points the gate mostly rejected
+(:func:`lost_frames`), or :data:`LONG_DIVERGED_RUN` diverged in a row, the tracker re-fits the
 pose to the last frame's own 2D points (from their triangulation, not from the diverged
 estimate) and restarts the filter there with the fit's covariance; the smoother treats the
 frames before and after as separate pieces. :func:`restart_due` says when to try,
@@ -16,7 +17,8 @@ import numpy as np
 from batbench.tracker.initialize import InitializationError
 from batbench.tracker.measurement import chi2_quantile
 
-__all__ = ["divergence", "restart_at", "restart_due", "restart_fit"]
+__all__ = ["LONG_DIVERGED_RUN", "divergence", "lost_frames", "restart_at", "restart_due",
+           "restart_fit"]
 
 
 def divergence(nis: float, n_measurements: int, n_rejected: int,
@@ -50,7 +52,37 @@ def divergence(nis: float, n_measurements: int, n_rejected: int,
     return None
 
 
-def restart_due(diverged, i: int, *, init_index: int, restart_after: int, tried) -> bool:
+#: diverged frames in a row that call for a restart whatever the gate rejected
+LONG_DIVERGED_RUN = 20
+
+
+def lost_frames(diverged, n_rejected, n_measurements) -> np.ndarray:
+    """Diverged frames whose points the outlier gate mostly rejected (three quarters or more).
+
+    Parameters
+    ----------
+    diverged, n_rejected, n_measurements : (n_frame,) array_like
+        The track's arrays of those names (``n_measurements``: two per point kept).
+
+    Returns
+    -------
+    (n_frame,) ndarray of bool
+
+    Notes
+    -----
+    A filter that has lost the animal predicts it elsewhere and its gate throws out nearly
+    every point (after a 30-frame blackout, 79-100% of them; after a 4.5 cm jump, all).
+    A real animal that the rigid model misfits for a few frames fails the innovation test
+    with most points kept (on the four Brown flights through the lab-like rig, at most 64%
+    rejected), and the filter comes back by itself.
+    """
+    rejected = np.asarray(n_rejected)
+    kept = np.asarray(n_measurements) // 2
+    return np.asarray(diverged, bool) & (rejected > 0) & (4 * rejected >= 3 * (rejected + kept))
+
+
+def restart_due(diverged, i: int, *, init_index: int, restart_after: int, tried,
+                lost=None) -> bool:
     """Whether to try a restart at frame position ``i``, just updated.
 
     Parameters
@@ -62,20 +94,36 @@ def restart_due(diverged, i: int, *, init_index: int, restart_after: int, tried)
     init_index : int
         The initial frame's position.
     restart_after : int
-        Diverged frames in a row that call for a restart (0: never).
+        Lost frames in a row (:func:`lost_frames`) that call for a restart (0: never).
     tried : iterable of int
         Frame positions already restarted, or tried and refused: one try per run of
         diverged frames.
+    lost : (n_frame,) array_like of bool, optional
+        :func:`lost_frames`; default: every diverged frame counts as lost.
 
     Returns
     -------
     bool
-        True when the last ``restart_after`` frames up to ``i`` all diverged, all after the
-        initial frame, and no restart was tried within them.
+        True when the last ``restart_after`` frames up to ``i`` were all lost, or the last
+        :data:`LONG_DIVERGED_RUN` (at least ``restart_after``) all diverged, all after the
+        initial frame, and no restart was tried within the last ``restart_after``.
+
+    Notes
+    -----
+    Restarting on any ``restart_after`` diverged frames (3) made every lab-like Brown
+    flight's 95th percentiles worse (the hidden points' against the lab by 0.01-0.3 mm, the
+    fully hidden ones' by 1.1-2.6 mm): their runs of 9-17 diverged frames end by themselves,
+    and a restart re-fits one frame and keeps nothing of what it does not show.
     """
     k = restart_after
-    return bool(k and i - k >= init_index and np.all(diverged[i - k + 1:i + 1])
-                and not any(r > i - k for r in tried))
+    if not k or any(r > i - k for r in tried):
+        return False
+    lost = diverged if lost is None else lost
+
+    def run(flags, n):
+        return i - n >= init_index and bool(np.all(flags[i - n + 1:i + 1]))
+
+    return run(lost, k) or run(diverged, max(k, LONG_DIVERGED_RUN))
 
 
 def restart_fit(fit_pose, uv, sigma, reprojection_error):
