@@ -384,24 +384,24 @@ def test_a_filter_that_keeps_most_points_is_given_time_before_a_restart():
     n = 40
     diverged = np.zeros(n, int)
     diverged[5:] = 1
-    rejected = np.where(diverged, 7, 0)            # 7 of 13 points rejected: not lost
     kept_measurements = np.full(n, 12)
-    lost = lost_frames(diverged, rejected, kept_measurements)
-    assert not lost.any()
 
-    def due(i, lost):
-        return restart_due(diverged, i, init_index=0, restart_after=3, tried=[], lost=lost)
+    def due(i, rejected, tried=(), restart_after=3):
+        return restart_due(diverged, rejected, kept_measurements, i, init_index=0,
+                           restart_after=restart_after, tried=tried)
 
-    first = next(i for i in range(n) if due(i, lost))
+    rejected = np.where(diverged, 7, 0)            # 7 of 13 points rejected: not lost
+    assert not lost_frames(diverged, rejected, kept_measurements).any()
+    first = next(i for i in range(n) if due(i, rejected))
     assert first == 5 + LONG_DIVERGED_RUN - 1
     rejected = np.where(diverged, 20, 0)           # 20 of 26: three quarters or more
     lost = lost_frames(diverged, rejected, kept_measurements)
     assert lost[5:].all() and not lost[:5].any()
-    assert next(i for i in range(n) if due(i, lost)) == 7
+    assert next(i for i in range(n) if due(i, rejected)) == 7
     # a restart tried (or refused) waits restart_after frames before the next try
-    assert not restart_due(diverged, 8, init_index=0, restart_after=3, tried=[7], lost=lost)
-    assert restart_due(diverged, 10, init_index=0, restart_after=3, tried=[7], lost=lost)
-    assert not restart_due(diverged, 30, init_index=0, restart_after=0, tried=[], lost=lost)
+    assert not due(8, rejected, tried=[7])
+    assert due(10, rejected, tried=[7])
+    assert not due(30, rejected, restart_after=0)
 
 
 def test_smoother_cross_covariance_is_the_joint_posteriors(sequence):

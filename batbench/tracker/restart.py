@@ -81,14 +81,15 @@ def lost_frames(diverged, n_rejected, n_measurements) -> np.ndarray:
     return np.asarray(diverged, bool) & (rejected > 0) & (4 * rejected >= 3 * (rejected + kept))
 
 
-def restart_due(diverged, i: int, *, init_index: int, restart_after: int, tried,
-                lost=None) -> bool:
+def restart_due(diverged, n_rejected, n_measurements, i: int, *, init_index: int,
+                restart_after: int, tried) -> bool:
     """Whether to try a restart at frame position ``i``, just updated.
 
     Parameters
     ----------
-    diverged : (n_frame,) array_like of 0/1
-        The track's divergence flags.
+    diverged, n_rejected, n_measurements : (n_frame,) array_like
+        The track's arrays of those names; only the frames up to ``i`` are read, and of
+        those only the last :data:`LONG_DIVERGED_RUN` at most.
     i : int
         The frame position just updated.
     init_index : int
@@ -98,8 +99,6 @@ def restart_due(diverged, i: int, *, init_index: int, restart_after: int, tried,
     tried : iterable of int
         Frame positions already restarted, or tried and refused: one try per run of
         diverged frames.
-    lost : (n_frame,) array_like of bool, optional
-        :func:`lost_frames`; default: every diverged frame counts as lost.
 
     Returns
     -------
@@ -118,12 +117,12 @@ def restart_due(diverged, i: int, *, init_index: int, restart_after: int, tried,
     k = restart_after
     if not k or any(r > i - k for r in tried):
         return False
-    lost = diverged if lost is None else lost
-
-    def run(flags, n):
-        return i - n >= init_index and bool(np.all(flags[i - n + 1:i + 1]))
-
-    return run(lost, k) or run(diverged, max(k, LONG_DIVERGED_RUN))
+    recent = slice(i - k + 1, i + 1)
+    if i - k >= init_index and lost_frames(diverged[recent], n_rejected[recent],
+                                           n_measurements[recent]).all():
+        return True
+    n = max(k, LONG_DIVERGED_RUN)
+    return i - n >= init_index and bool(np.all(diverged[i - n + 1:i + 1]))
 
 
 def restart_fit(fit_pose, uv, sigma, reprojection_error):

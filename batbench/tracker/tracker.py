@@ -64,7 +64,7 @@ from batbench.tracker.noise_calibration import (
 from batbench.tracker.observations import align_observations
 from batbench.tracker.posterior import write_posterior
 from batbench.tracker.readout import TrackReadout
-from batbench.tracker.restart import divergence, lost_frames, restart_at, restart_due
+from batbench.tracker.restart import divergence, restart_at, restart_due
 from batbench.tracker.smoothing import smooth_pieces, smoothed_dataset
 from batbench.tracker.start import start_track, state_from_fit
 from batbench.tracker.track_dataset import new_track, store_variables, with_skin_drift
@@ -445,12 +445,9 @@ class Tracker(UserEdits, TrackReadout, Interaction):
             self.messages.append(f"frame {self.frame}: {lost}")
         self._write_posterior(i, post, uv)
         self._stage = "updated"
-        lost = lost_frames(a["diverged"][:i + 1], a["n_rejected"][:i + 1],
-                           a["n_measurements"][:i + 1])
-        if restart_due(a["diverged"], i, init_index=self._init_index,
-                       restart_after=self.config.restart_after,
-                       tried=self._restarts + self._restart_attempts,
-                       lost=lost) and not restart_at(self, i):
+        if restart_due(a["diverged"], a["n_rejected"], a["n_measurements"], i,
+                       init_index=self._init_index, restart_after=self.config.restart_after,
+                       tried=self._restarts + self._restart_attempts) and not restart_at(self, i):
             self._restart_attempts.append(i)
         return result
 
