@@ -23,8 +23,11 @@ error's (``s`` minus the triangulation's mean noise) against the triangulation's
 frame (each camera's 2D noise, :func:`camera_noise`, through the views that see the marker:
 ``(sum_c J_c^T J_c / sigma_c^2)^-1`` in the segment frame). The 3D then follows each marker as
 closely as its triangulation allows where two cameras see it, and the model plus the slow drift
-carries it (its variance including the fast error's) where they do not. A residual more than 5
-standard deviations from the drift (a mislabelled click) is not followed.
+carries it (its variance including the fast error's) where they do not. Where one camera alone
+sees it, that view fixes two of its three coordinates: the point carried so far is moved
+towards the camera's ray by a Kalman update with the 2D point (its depth stays the drift's;
+on real flights with a quarter of the 2D hidden a tenth of the points are seen once). A
+residual more than 5 standard deviations from the drift (a mislabelled click) is not followed.
 
 This is a decoupled second stage (the drift does not feed back into the joint angles, which
 stay those of the filter or smoother): 3 x n_marker more states in the SR-UKF would triple its
@@ -183,6 +186,7 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
     -------
     SkinDrift
     """
+    uv = np.asarray(uv, dtype=float)
     F, M = marker_xyz.shape[:2]
     world = np.zeros((F, M, 3))
     world_var = np.zeros((F, M, 3))
@@ -191,6 +195,7 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
     if not ok.any():
         return SkinDrift(world, world_var, rate)
     tri = triangulate(rig, uv)                                          # (F, M, 3)
+    views = np.isfinite(uv).all(-1).sum(1)                             # (F, M)
     sigma_c = camera_noise(rig, uv, tri)
     # a camera without three-view points: the largest noise of the others (conservative)
     sigma_c = np.where(np.isfinite(sigma_c), sigma_c,
@@ -226,4 +231,36 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
             world[:, j] = np.einsum("fij,fj->fi", Rj, d)
             world_var[:, j] = np.einsum("fij,fj->fi", Rj**2, v)
             rate[j] = np.sqrt(np.mean(qs))
+            single = ok & (views[:, j] == 1)
+            if single.any():
+                cov = np.einsum("fia,fa,fja->fij", Rj[single], v[single], Rj[single])
+                world[single, j], world_var[single, j] = _follow_one_view(
+                    rig, uv[single, :, j], marker_xyz[single, j] + world[single, j], cov,
+                    sigma_c)
+                world[single, j] -= marker_xyz[single, j]
     return SkinDrift(world, world_var, rate)
+
+
+def _follow_one_view(rig, uv, prior, prior_cov, sigma_c, gate=25.0):
+    """Points seen by one camera: the prior 3D moved towards that camera's ray.
+
+    One view fixes two of a point's three coordinates (across the ray) and leaves its depth to
+    the prior: a Kalman update of the prior ``(n, 3)`` m, covariance ``(n, 3, 3)`` m², with the
+    2D point ``uv (n, C, 2)`` px (NaN in all but one camera), linearised at the prior. A point
+    more than ``sqrt(gate)`` standard deviations of the innovation off (a mislabelled click) is
+    not followed. Returns the 3D ``(n, 3)`` m and its variance per world axis ``(n, 3)`` m².
+    """
+    n = prior.shape[0]
+    cam = np.argmax(np.isfinite(uv).all(-1), axis=1)                   # (n,) the one view
+    rows = np.arange(n)
+    predicted = rig.project(prior[:, None])[rows, cam, 0]               # (n, 2)
+    J = projection_jacobian(rig, prior[:, None])[rows, cam, 0]          # (n, 2, 3)
+    S = J @ prior_cov @ np.swapaxes(J, 1, 2) + (sigma_c[cam] ** 2)[:, None, None] * np.eye(2)
+    innovation = uv[rows, cam] - predicted
+    S_inv = np.linalg.inv(S)
+    gain = prior_cov @ np.swapaxes(J, 1, 2) @ S_inv                    # (n, 3, 2)
+    follow = np.einsum("na,nab,nb->n", innovation, S_inv, innovation) <= gate   # NaN: False
+    xyz = np.where(follow[:, None], prior + np.einsum("nia,na->ni", gain, innovation), prior)
+    cov = np.where(follow[:, None, None], prior_cov - gain @ S @ np.swapaxes(gain, 1, 2),
+                   prior_cov)
+    return xyz, np.diagonal(cov, axis1=1, axis2=2).copy()
