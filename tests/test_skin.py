@@ -89,3 +89,57 @@ def test_one_view_pins_the_marker_across_its_ray():
     drift = estimate_skin_drift(model, rig, q, xyz, uv)
     z = (est - truth)[one] / np.sqrt(drift.world_var[one])
     assert 0.85 < np.mean(np.abs(z) < 2) <= 1.0
+
+
+def test_a_known_distance_to_a_triangulated_marker_sets_the_depth():
+    """A point pinned across a ray (tiny variance there) with its depth 8 mm off: one
+    neighbour at a near-constant distance (sd 0.3 mm) puts it back on that sphere, where the
+    ray meets it; a loose neighbour (sd 30 mm) barely moves it; a distance 100 sd off (a
+    mislabelled neighbour) is not used."""
+    from batbench.tracker.skin import _follow_distances
+
+    ray = np.array([0.0, 0.0, 1.0])                       # the camera looks along z
+    truth = np.array([0.0, 0.0, 1.0])
+    neighbour = truth + np.array([0.05, 0.0, 0.03])       # 58 mm away, off the ray
+    prior = truth + 0.008 * ray
+    cov = np.diag([1e-10, 1e-10, 1e-4])                   # across: 10 um; along: 10 mm
+    others = np.stack([prior, neighbour])[None]           # (1, 2, 3): the marker itself, one
+    var = np.full((1, 2, 3), 1e-8)
+    seen = np.array([[False, True]])
+    d = np.linalg.norm(neighbour - truth)
+
+    def follow(mean, std):
+        x, c = _follow_distances(prior[None], cov[None], others, var, seen,
+                                 np.array([np.nan, mean]), np.array([np.nan, std]), 0)
+        return x[0], c[0]
+
+    x, c = follow(d, 3e-4)
+    assert abs(x[2] - truth[2]) < 1e-3 and np.allclose(x[:2], 0.0, atol=1e-6)
+    assert c[2, 2] < 1e-6 < cov[2, 2]                     # the depth is now known to a mm
+    x, _ = follow(d, 3e-2)
+    assert abs(x[2] - prior[2]) < 1e-3                    # a loose pair: barely moved
+    x, c = follow(d + 0.03, 3e-4)
+    np.testing.assert_allclose(x, prior)                  # gated out
+    np.testing.assert_allclose(c, cov)
+
+
+def test_near_rigid_pairs_are_told_from_the_triangulations_noise():
+    """A pair at a fixed 50 mm seen through noisy triangulations (2.5 mm per axis, so its
+    distance scatters by 3.5 mm) is near-rigid; a pair 80 +- 20 mm over a wingbeat is not;
+    nor is one seen together in fewer than 20 frames."""
+    from batbench.tracker.skin import _pair_distances
+
+    rng = np.random.default_rng(0)
+    n = 200
+    phase = np.linspace(0, 4 * np.pi, n)
+    a = np.zeros((n, 3))
+    b = a + [0.05, 0.0, 0.0]
+    c = a + (0.08 + 0.02 * np.sin(phase))[:, None] * [0.0, 1.0, 0.0]
+    sd = 2.5e-3
+    tri = np.stack([a, b, c], axis=1) + rng.normal(0, sd, (n, 3, 3))
+    cov = np.broadcast_to(sd**2 * np.eye(3), (n, 3, 3, 3)).copy()
+    mean, std = _pair_distances(tri, cov)
+    assert abs(mean[0, 1] - 0.05) < 1e-3 and std[0, 1] > 3e-3      # kept: noise, not motion
+    assert np.isnan(mean[0, 2]) and np.isnan(mean[1, 2])
+    tri[15:, 1] = np.nan                                          # seen together 15 frames
+    assert np.isnan(_pair_distances(tri, cov)[0][0, 1])

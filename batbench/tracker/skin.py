@@ -26,8 +26,11 @@ closely as its triangulation allows where two cameras see it, and the model plus
 carries it (its variance including the fast error's) where they do not. Where one camera alone
 sees it, that view fixes two of its three coordinates: the point carried so far is moved
 towards the camera's ray by a Kalman update with the 2D point (its depth stays the drift's;
-on real flights with a quarter of the 2D hidden a tenth of the points are seen once). A
-residual more than 5 standard deviations from the drift (a mislabelled click) is not followed.
+on lab-like Brown flights with a quarter of the 2D hidden, a sixth of the hidden points are
+seen once). Last, wherever a marker is not triangulated, the markers that are and whose
+distance to it the data show near-rigid (``RIGID_PAIR_STD``) hold it at that distance: on a
+single camera's ray they fix the depth, in a gap they keep the point on its bone. A residual
+more than 5 standard deviations from what is expected (a mislabelled click) is not followed.
 
 This is a decoupled second stage (the drift does not feed back into the joint angles, which
 stay those of the filter or smoother): 3 x n_marker more states in the SR-UKF would triple its
@@ -191,6 +194,7 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
     world = np.zeros((F, M, 3))
     world_var = np.zeros((F, M, 3))
     rate = np.full(M, np.nan)
+    carried = {}         # marker -> (its untriangulated frames, the 3D covariance there)
     ok = np.isfinite(q).all(-1)
     if not ok.any():
         return SkinDrift(world, world_var, rate)
@@ -203,7 +207,8 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
     R = np.full((F, M, 3, 3), np.nan)
     R[ok] = model.marker_rotations(q[ok], scale=None if scale is None else scale[ok])
     resid = np.einsum("fmji,fmj->fmi", R, tri - marker_xyz)           # segment frame
-    noise = np.einsum("fmai,fmab,fmbi->fmi", R, _triangulation_variance(rig, uv, tri, sigma_c),
+    tri_cov = _triangulation_variance(rig, uv, tri, sigma_c)             # (F, M, 3, 3)
+    noise = np.einsum("fmai,fmab,fmbi->fmi", R, tri_cov,
                       R)                                              # its variance, per axis
     for j in range(M):
         seen = np.isfinite(resid[:, j]).all(-1) & ok
@@ -231,14 +236,95 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
             world[:, j] = np.einsum("fij,fj->fi", Rj, d)
             world_var[:, j] = np.einsum("fij,fj->fi", Rj**2, v)
             rate[j] = np.sqrt(np.mean(qs))
-            single = ok & (views[:, j] == 1)
+            unseen = np.flatnonzero(ok & (views[:, j] < 2))
+            cov = np.einsum("fia,fa,fja->fij", Rj[unseen], v[unseen], Rj[unseen])
+            single = views[unseen, j] == 1
             if single.any():
-                cov = np.einsum("fia,fa,fja->fij", Rj[single], v[single], Rj[single])
-                world[single, j], world_var[single, j] = _follow_one_view(
-                    rig, uv[single, :, j], marker_xyz[single, j] + world[single, j], cov,
-                    sigma_c)
-                world[single, j] -= marker_xyz[single, j]
+                f = unseen[single]
+                xyz, cov[single] = _follow_one_view(rig, uv[f, :, j], marker_xyz[f, j]
+                                                    + world[f, j], cov[single], sigma_c)
+                world[f, j] = xyz - marker_xyz[f, j]
+            carried[j] = (unseen, cov)
+    # where a marker is not triangulated, the distances to the markers that are (where the
+    # data show them nearly constant) say how far along the ray, or where in a gap, it is
+    distance_mean, distance_std = _pair_distances(tri, tri_cov)
+    followed = marker_xyz + world
+    for j, (unseen, cov) in carried.items():
+        if unseen.size == 0:
+            continue
+        xyz, cov = _follow_distances(followed[unseen, j], cov, followed[unseen],
+                                     world_var[unseen], views[unseen] >= 2,
+                                     distance_mean[j], distance_std[j], j)
+        world[unseen, j] = xyz - marker_xyz[unseen, j]
+        world_var[unseen, j] = np.diagonal(cov, axis1=1, axis2=2)
     return SkinDrift(world, world_var, rate)
+
+
+#: a pair of markers whose distance varies by no more than this (sd, m, over the frames both are
+#: triangulated) is held near-rigid: one bone's skin sliding (real C. brachyotis: 2.6 mm sd on
+#: the humerus, 1.2 mm on the forearm). Looser pairs span a joint that moves, and their distance
+#: is no Gaussian about its mean (a wing spread and folded): on lab-like Brown flight 03 using
+#: them put 25 of the wingtip's hidden points more than 4 mm off, against 4 without.
+RIGID_PAIR_STD = 3e-3
+
+
+def _pair_distances(tri, tri_cov, min_frames=20, max_std=RIGID_PAIR_STD):
+    """Mean and sd ``(M, M)`` m of each marker pair's distance over the frames where both are
+    triangulated (``tri (F, M, 3)`` m, covariance ``tri_cov (F, M, 3, 3)`` m²); NaN for a pair
+    seen together in fewer than ``min_frames``, or whose distance varies by more than
+    ``max_std`` beyond what the two triangulations' noise along it explains (not near-rigid)."""
+    M = tri.shape[1]
+    seen = np.isfinite(tri).all(-1)
+    mean, std = np.full((M, M), np.nan), np.full((M, M), np.nan)
+    for a in range(M):
+        for b in range(a + 1, M):
+            both = seen[:, a] & seen[:, b]
+            if both.sum() < min_frames:
+                continue
+            diff = tri[both, a] - tri[both, b]
+            d = np.linalg.norm(diff, axis=-1)
+            u = diff / d[:, None]
+            noise = np.einsum("ni,nij,nj->n", u, tri_cov[both, a] + tri_cov[both, b], u)
+            var = d.var(ddof=1)
+            if var - np.nanmean(noise) <= max_std**2:
+                mean[a, b] = mean[b, a] = d.mean()
+                std[a, b] = std[b, a] = np.sqrt(var)
+    return mean, std
+
+
+def _follow_distances(prior, prior_cov, others, others_var, others_seen, mean, std, j,
+                      iterations=4, gate=25.0):
+    """A marker that is not triangulated, moved to keep its distances to those that are.
+
+    Each marker triangulated in the frame whose distance to this one the data show near-rigid
+    (mean and sd over the frames both are triangulated, :func:`_pair_distances`) is a
+    measurement ``|x - n| = mean +- sd``;
+    an iterated Kalman update of the carried point ``prior (n, 3)``, covariance
+    ``(n, 3, 3)``, with all of them (a distance more than ``sqrt(gate)`` sd of its innovation
+    off is not used). ``others (n, M, 3)``: every marker's followed 3D, ``others_var
+    (n, M, 3)`` its variance, ``others_seen (n, M)`` where it is triangulated; ``mean, std
+    (M,)`` this marker's pair distances; ``j`` its index. Returns the 3D and its covariance.
+    """
+    use = others_seen & np.isfinite(mean)[None] & np.isfinite(std)[None]
+    use[:, j] = False
+    others = np.where(use[..., None], others, prior[:, None] + 1.0)    # unused: far, no weight
+    x = prior
+    for it in range(iterations):
+        diff = x[:, None] - others                                      # (n, K, 3)
+        r = np.linalg.norm(diff, axis=-1)
+        H = diff / r[..., None]
+        noise = np.where(use, np.nan_to_num(std)[None] ** 2
+                         + np.einsum("nki,nki->nk", H**2, others_var), 1.0)
+        H = np.where(use[..., None], H, 0.0)
+        S = H @ prior_cov @ np.swapaxes(H, 1, 2) + noise[:, :, None] * np.eye(noise.shape[1])
+        innovation = np.where(use, np.nan_to_num(mean)[None] - r
+                              - np.einsum("nki,ni->nk", H, prior - x), 0.0)
+        if it == 0:     # a distance far off what the data show (a mislabel) is not used
+            use &= innovation**2 <= gate * np.diagonal(S, axis1=1, axis2=2)
+            continue
+        gain = prior_cov @ np.swapaxes(H, 1, 2) @ np.linalg.inv(S)       # (n, 3, K)
+        x = prior + np.einsum("nik,nk->ni", gain, innovation)
+    return x, prior_cov - gain @ S @ np.swapaxes(gain, 1, 2)
 
 
 def _follow_one_view(rig, uv, prior, prior_cov, sigma_c, gate=25.0):
@@ -248,7 +334,7 @@ def _follow_one_view(rig, uv, prior, prior_cov, sigma_c, gate=25.0):
     the prior: a Kalman update of the prior ``(n, 3)`` m, covariance ``(n, 3, 3)`` m², with the
     2D point ``uv (n, C, 2)`` px (NaN in all but one camera), linearised at the prior. A point
     more than ``sqrt(gate)`` standard deviations of the innovation off (a mislabelled click) is
-    not followed. Returns the 3D ``(n, 3)`` m and its variance per world axis ``(n, 3)`` m².
+    not followed. Returns the 3D ``(n, 3)`` m and its covariance ``(n, 3, 3)`` m².
     """
     n = prior.shape[0]
     cam = np.argmax(np.isfinite(uv).all(-1), axis=1)                   # (n,) the one view
@@ -263,4 +349,4 @@ def _follow_one_view(rig, uv, prior, prior_cov, sigma_c, gate=25.0):
     xyz = np.where(follow[:, None], prior + np.einsum("nia,na->ni", gain, innovation), prior)
     cov = np.where(follow[:, None, None], prior_cov - gain @ S @ np.swapaxes(gain, 1, 2),
                    prior_cov)
-    return xyz, np.diagonal(cov, axis1=1, axis2=2).copy()
+    return xyz, cov

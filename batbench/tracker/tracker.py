@@ -543,8 +543,9 @@ class Tracker(UserEdits, TrackReadout, Interaction):
         -------
         xarray.Dataset
             A copy whose ``marker_xyz`` follows each marker where two cameras see it, lies
-            on the ray of the one camera that sees it (its depth the drift's) where one does,
-            and is carried by the model plus the drift's estimate where none does;
+            on the ray of the one camera that sees it where one does, and is carried by the
+            model plus the drift's estimate where none does, held at their distances to the
+            triangulated markers the data show near-rigid to it;
             ``marker_xyz_std`` includes the drift's uncertainty; ``skin_drift`` holds the
             drift (m, world axes) and the attribute ``skin_drift = 1`` says it was applied.
         """
