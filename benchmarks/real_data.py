@@ -86,6 +86,9 @@ Lab-like recordings (``--lab``; each part can be set alone, the defaults are tod
   1024 x 1024 px (``--image-size``): what sets the millimetres is the pixel scale, and with
   the check's 2560 x 1600 px framing this flight, per-frame triangulation would agree with
   the lab's to 0.2 mm, where the issue reports about 1 mm (here: 0.3-0.6 mm).
+* **A slower camera** (``--frame-step K``, Brown): every K-th frame, tracked at ``--fps``
+  divided by K; hidden runs are still 5-30 frames, so they last K times longer. The check's
+  700 frames/s give about 70 frames a wingbeat; ``--frame-step 2`` gives about 50.
 * **Human digitising** (``--noise-px``, ``--misclick-rate``): 1 px Gaussian noise per axis and
   2% of the clicks moved 3-20 px in a random direction (:func:`misclick`).
 * Random streams: the lenses, the wand and the mis-clicks are drawn from two further streams
@@ -95,7 +98,8 @@ A tracker run that exits non-zero (or times out) gives a failure row with its la
 the triangulation rows are scored regardless.
 
 Usage: ``python benchmarks/real_data.py [--flights 1 2 3 4] [--seeds 0] [--frames N] [--fast]
-[--parts brown starling control] [--no-smooth] [--track-args "--allow-unobserved"] [--keep DIR]
+[--frame-step K] [--parts brown starling control] [--no-smooth]
+[--track-args "--allow-unobserved"] [--keep DIR]
 [--calibration-error PX] [--marker-set issue] [--lab] [--occlusion-deg DEG] [--distortion K1]
 [--noise-px PX] [--misclick-rate F] [--json]``
 """
@@ -635,7 +639,7 @@ def _tracker_rows(run, markers, reference, masks, n_frame, names, *, vs_lab=None
 # ------------------------------------------------------------------------------ brown bat
 def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, track_args=(),
                  workdir, timeout=1800.0, calibration_error=0.0, marker_set="default",
-                 lab=KIND):
+                 lab=KIND, frame_step=1):
     """Project one Brown flight through a simulated rig, hide, track and score it.
 
     Parameters
@@ -662,6 +666,10 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
         :data:`ISSUE_LANDMARKS` (8), the independent check's kind of marker set.
     lab : LabConditions, keyword-only
         Noise, mis-clicks, occlusion, lenses (default :data:`KIND`, today's proxy).
+    frame_step : int, keyword-only
+        Keep every ``frame_step``-th frame, as a camera ``frame_step`` times slower would
+        film the flight (``--fps`` divided by it; hidden runs stay 5-30 *frames*): 2 gives
+        about 50 frames a wingbeat, fewer than the check's 700 frames/s give (about 70).
 
     Returns
     -------
@@ -678,18 +686,24 @@ def brown_flight(flight, seed, *, realdata=REALDATA, frames=None, smooth=True, t
     wanted = ISSUE_LANDMARKS if marker_set == "issue" else tuple(BROWN_MAP)
     names = [n for n in wanted if n in table.names]
     reference = np.stack([table[n] for n in names], axis=1)
+    if frame_step < 1:
+        raise ValueError(f"frame_step must be a positive integer; got {frame_step}")
+    reference = reference[::frame_step]
     if frames is not None:
         reference = reference[:frames]
-    result = {"flight": flight, "seed": seed, "marker_set": marker_set}
+    result = {"flight": flight, "seed": seed, "marker_set": marker_set,
+              "frame_step": frame_step}
     result.update(markers_through_rig(
         reference, {n: BROWN_MAP[n] for n in names}, np.random.default_rng([seed, 0, flight]),
         bones=BROWN_BONES, smooth=smooth, track_args=track_args, workdir=workdir,
-        timeout=timeout, calibration_error=calibration_error, lab=lab))
+        timeout=timeout, calibration_error=calibration_error, lab=lab,
+        fps=BROWN_FPS / frame_step))
     return result
 
 
 def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, track_args=(),
-                        workdir, timeout=1800.0, calibration_error=0.0, lab=KIND):
+                        workdir, timeout=1800.0, calibration_error=0.0, lab=KIND,
+                        fps=BROWN_FPS):
     """3D markers through a simulated rig, hidden, written as DLTdv files, tracked and scored.
 
     Parameters
@@ -706,6 +720,8 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
         compared with.
     lab : LabConditions, keyword-only
         Noise, mis-clicks, occlusion and lens distortion (default :data:`KIND`, today's proxy).
+    fps : float, keyword-only
+        The frame rate given to ``batbench track``.
 
     Other parameters are :func:`brown_flight`'s. Returns the rows of one flight; each method is
     scored against the true 3D and (under ``vs_lab``) against the lab's own triangulation.
@@ -800,7 +816,7 @@ def markers_through_rig(reference, mapping, rng, *, bones=None, smooth=True, tra
     }
     markers = [_model_name(mapping[n]) for n in names]
     base = ["--points", points, "--calibration", coefs, "--marker-map", mapfile, "--fps",
-            BROWN_FPS, "--origin", "top-left", "--size", *lab.image_size, *track_args]
+            fps, "--origin", "top-left", "--size", *lab.image_size, *track_args]
     distances = marker_distances(reference, names, bones or {})
     default = batbench.model.load("bat52")
     if bones:
@@ -990,6 +1006,8 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, nargs="*", default=[0])
     parser.add_argument("--frames", type=int, default=None,
                         help="Brown: only the first N frames of each flight")
+    parser.add_argument("--frame-step", type=int, default=1, metavar="K",
+                        help="Brown: every K-th frame, as a K times slower camera films it")
     parser.add_argument("--fast", action="store_true",
                         help="flight 1, 150 frames, filtered only (a check, not a result)")
     parser.add_argument("--no-smooth", action="store_true", help="skip the --smooth runs")
@@ -1040,7 +1058,7 @@ def main(argv=None):
     results = {"protocol": {
         "hide_fraction": HIDE_FRACTION, "run_frames": list(RUN_FRAMES),
         "brown_noise_px": NOISE_PX, "brown_image_size": list(lab.image_size),
-        "brown_fps": BROWN_FPS, "track_args": track_args,
+        "brown_fps": BROWN_FPS / args.frame_step, "track_args": track_args,
         "brown_calibration_error_px": args.calibration_error,
         "brown_marker_set": args.marker_set, "lab_conditions": asdict(lab),
         "hidden_point": "(frame, marker) with >= 1 hidden view and a finite reference",
@@ -1051,7 +1069,8 @@ def main(argv=None):
             results["brown_bat_3d"] = [
                 brown_flight(f, s, frames=args.frames, workdir=root / f"brown_{f}_{s}",
                              calibration_error=args.calibration_error,
-                             marker_set=args.marker_set, lab=lab, **common)
+                             marker_set=args.marker_set, lab=lab,
+                             frame_step=args.frame_step, **common)
                 for s in args.seeds for f in args.flights]
         if "starling" in args.parts:
             results["starling"] = [starling(s, workdir=root / f"starling_{s}", **common)

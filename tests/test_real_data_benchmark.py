@@ -183,6 +183,34 @@ def test_a_calibration_error_is_in_the_coefficients_written_only(real_data, tmp_
     assert (rows[1.5]["triangulation"]["hidden"]["overall"]["median_mm"]
             > rows[0.0]["triangulation"]["hidden"]["overall"]["median_mm"])
 
+def test_a_slower_camera_keeps_every_kth_frame_at_its_rate(real_data, realdata_dir, tmp_path):
+    """--frame-step: every K-th row of the flight, tracked at the frame rate divided by K."""
+    from batbench.io import BROWN_TO_BATBENCH_AXES, read_marker_table
+    table = read_marker_table(realdata_dir / "brown_bat_3d" / "BatData_Riskin_Cynopterus_01.csv",
+                              units="cm", axes=BROWN_TO_BATBENCH_AXES)
+    row = real_data.brown_flight(1, 0, realdata=realdata_dir, frames=40, frame_step=2,
+                                 smooth=False, track_args=["--no-such-option"],
+                                 workdir=tmp_path)
+    assert row["frames"] == 40 and row["frame_step"] == 2
+    assert "--fps 500.0" in row["tracker_filtered"]["command"]
+    rec = load_dltdv_recording(tmp_path / "xypts.csv", tmp_path / "dltCoefs.csv",
+                               origin="top-left", size=real_data.IMAGE_SIZE)
+    assert rec.observations.sizes["frame"] == 40
+    # the 2D points written are those of rows 0, 2, 4, ...: their triangulation is within the
+    # pixel noise of those rows' 3D and far from the rows in between
+    obs = rec.observations["uv"].transpose("frame", "camera", "marker", "uv_axis").values
+    tri = triangulate(rec.rig, obs)
+    wrist = list(row["markers"]).index("wstR")
+    truth = table["wstR"]
+    seen = np.isfinite(tri[:, wrist]).all(-1) & np.isfinite(truth[:80:2]).all(-1)
+    assert seen.sum() > 10
+    on_rows = np.linalg.norm(tri[seen, wrist] - truth[:80:2][seen], axis=-1)
+    between = np.linalg.norm(tri[seen, wrist] - truth[1:81:2][seen], axis=-1)
+    assert np.median(on_rows) < 1e-3 < np.median(between)
+    with pytest.raises(ValueError, match="frame_step"):
+        real_data.brown_flight(1, 0, realdata=realdata_dir, frame_step=0, workdir=tmp_path)
+
+
 # ------------------------------------------------------------------------------ end to end
 def test_short_end_to_end_run_gives_a_finite_table(real_data, realdata_dir, capsys):
     report = real_data.main(["--fast", "--frames", "100", "--realdata", str(realdata_dir),
