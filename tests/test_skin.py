@@ -69,7 +69,8 @@ def test_one_view_pins_the_marker_across_its_ray():
     model, rig, q, xyz, truth, uv = _flight(one_view=True)
     one = np.isfinite(uv).all(-1).sum(1) == 1                          # (F, M)
     assert one.sum() > 100
-    est = xyz + estimate_skin_drift(model, rig, q, xyz, uv).world
+    drift = estimate_skin_drift(model, rig, q, xyz, uv)
+    est = xyz + drift.world
     blind = uv.copy()
     blind[np.broadcast_to(one[:, None], uv.shape[:3])] = np.nan          # the same, unseen
     drift_blind = estimate_skin_drift(model, rig, q, xyz, blind)
@@ -86,7 +87,6 @@ def test_one_view_pins_the_marker_across_its_ray():
     # measured: across 0.13 mm against 1.6 mm unseen; the depth error stays the drift's
     assert np.median(across) < 0.2 * np.median(across_blind)
     assert np.median(total) < 0.8 * np.median(total_blind)
-    drift = estimate_skin_drift(model, rig, q, xyz, uv)
     z = (est - truth)[one] / np.sqrt(drift.world_var[one])
     assert 0.85 < np.mean(np.abs(z) < 2) <= 1.0
 
