@@ -143,3 +143,68 @@ def test_near_rigid_pairs_are_told_from_the_triangulations_noise():
     assert np.isnan(mean[0, 2]) and np.isnan(mean[1, 2])
     tri[15:, 1] = np.nan                                          # seen together 15 frames
     assert np.isnan(_pair_distances(tri, cov)[0][0, 1])
+
+
+def test_a_lost_marker_is_replaced_by_the_others_prediction_and_a_carried_one_is_kept():
+    """The model swung 60 mm off each marker through its gap (a filter's wing lost in a long
+    gap): the other markers' prediction replaces it there, and says how unsure it is; where
+    the model is right, nothing (or next to nothing) is replaced."""
+    model, rig, q, xyz, truth, uv = _flight()
+    hidden = np.isfinite(uv).all(-1).sum(1) < 2                        # (F, M)
+    clean = estimate_skin_drift(model, rig, q, xyz, uv)
+    assert clean.rescued.sum() <= 0.03 * hidden.sum()        # measured: 2 of 160
+    gap = ~np.isfinite(uv).all(-1).any(1)                               # no camera sees it
+    assert gap.sum() >= 20 * model.n_marker
+    lost = xyz + np.where(gap[..., None], [0.06, 0.0, 0.0], 0.0)
+    drift = estimate_skin_drift(model, rig, q, lost, uv)
+    assert drift.rescued[gap].mean() > 0.9
+    err = (lost + drift.world - truth)[gap]
+    # measured: 1.6 mm median, 1.7 mm stated (one 20-frame gap's errors are correlated)
+    assert np.median(np.linalg.norm(err, axis=-1)) < 5e-3
+    z = err / np.sqrt(drift.world_var[gap])
+    assert np.mean(np.abs(z) < 2) > 0.8
+    # the points seen once and in the second run are carried and followed as before
+    np.testing.assert_array_equal(drift.rescued[~gap], clean.rescued[~gap])
+
+
+def test_a_replaced_point_states_the_replacements_variance_alone():
+    """``with_skin_drift``: where the drift was added to the model's point, the variances add;
+    where a lost point was replaced, the model's variance no longer applies."""
+    import xarray as xr
+
+    from batbench.tracker.skin import SkinDrift
+    from batbench.tracker.track_dataset import with_skin_drift
+
+    F, M = 4, 2
+    ds = xr.Dataset({"marker_xyz": (("frame", "marker", "xyz_axis"), np.zeros((F, M, 3))),
+                     "marker_xyz_std": (("frame", "marker", "xyz_axis"),
+                                        np.full((F, M, 3), 0.05))})
+    rescued = np.zeros((F, M), bool)
+    rescued[2, 1] = True
+    drift = SkinDrift(np.full((F, M, 3), 1e-3), np.full((F, M, 3), 1e-4), np.full(M, 1e-5),
+                      rescued)
+    out = with_skin_drift(ds, drift)
+    std = out["marker_xyz_std"].values
+    np.testing.assert_allclose(std[2, 1], 1e-2)
+    np.testing.assert_allclose(std[~rescued], np.hypot(0.05, 1e-2))
+    np.testing.assert_allclose(out["marker_xyz"].values, 1e-3)
+    assert out.attrs["skin_rescued"] == 1 and out["skin_rescued"].values[2, 1] == 1
+
+
+def test_the_one_view_outranks_the_others_prediction(monkeypatch):
+    """A prediction 60 mm off (and sure of itself) everywhere: the points no camera sees take
+    it, as they must (nothing else speaks against it), but a point that one camera sees where
+    the carried point says it is, is kept."""
+    import batbench.tracker.skin as skin
+
+    model, rig, q, xyz, truth, uv = _flight(one_view=True)
+    views = np.isfinite(uv).all(-1).sum(1)
+
+    def wrong(tri, R, p):
+        return truth + [0.06, 0.0, 0.0], np.broadcast_to(np.eye(3) * 1e-6, (*tri.shape, 3))
+
+    monkeypatch.setattr(skin, "predict_from_others", wrong)
+    drift = skin.estimate_skin_drift(model, rig, q, xyz, uv)
+    assert drift.rescued[views == 0].all()
+    assert not drift.rescued[views == 1].any() and (views == 1).sum() > 100
+    assert not drift.rescued[views >= 2].any()

@@ -27,10 +27,22 @@ carries it (its variance including the fast error's) where they do not. Where on
 sees it, that view fixes two of its three coordinates: the point carried so far is moved
 towards the camera's ray by a Kalman update with the 2D point (its depth stays the drift's;
 on lab-like Brown flights with a quarter of the 2D hidden, a sixth of the hidden points are
-seen once). Last, wherever a marker is not triangulated, the markers that are and whose
-distance to it the data show near-rigid (``RIGID_PAIR_STD``) hold it at that distance: on a
-single camera's ray they fix the depth, in a gap they keep the point on its bone. A residual
-more than 5 standard deviations from what is expected (a mislabelled click) is not followed.
+seen once). Before that, where the model plus drift has lost a marker that no two cameras
+see (a wingtip through a long gap, when the filter's hand-wing has swung off), the markers
+triangulated in the same frame say so: their intercorrelation over the flight
+(:func:`batbench.tracker.gapfill.predict_from_others`) predicts it with a calibrated
+covariance, and where the carried point is further from that prediction than
+:data:`LOST_MAHALANOBIS2` allows, and the one camera that may see it does not agree with the
+carried point, the prediction replaces it (``rescued``). A prediction the others barely
+inform (trunk markers alone, for a hand-wing marker) is no argument and is not made
+(:data:`~batbench.tracker.gapfill.MIN_EXPLAINED`). Where the two
+agree, the carried point is kept as it is: fusing the two everywhere was tried and made the
+well-tracked points worse (the prediction is good to 10-14 mm on a wingtip, the model to a
+few where it has not lost it). Last, wherever a marker is not triangulated, the markers that
+are and whose distance to it the data show near-rigid (``RIGID_PAIR_STD``) hold it at that
+distance: on a single camera's ray they fix the depth, in a gap they keep the point on its
+bone. A residual more than 5 standard deviations from what is expected (a mislabelled click)
+is not followed.
 
 This is a decoupled second stage (the drift does not feed back into the joint angles, which
 stay those of the filter or smoother): 3 x n_marker more states in the SR-UKF would triple its
@@ -44,8 +56,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from batbench.cameras import projection_jacobian, triangulate
+from batbench.tracker.gapfill import predict_from_others
 
-__all__ = ["SkinDrift", "camera_noise", "estimate_skin_drift"]
+__all__ = ["LOST_MAHALANOBIS2", "SkinDrift", "camera_noise", "estimate_skin_drift"]
+
+#: a carried point whose squared Mahalanobis distance from the other markers' prediction (under
+#: the two covariances, 3 degrees of freedom) exceeds this is taken as lost and replaced by the
+#: prediction: the chi-square 99.9% point, so that one well-carried point in a thousand is
+#: replaced where the covariances are honest
+LOST_MAHALANOBIS2 = 16.27
 
 
 @dataclass(frozen=True)
@@ -61,11 +80,16 @@ class SkinDrift:
     rate_std : (n_marker,) ndarray
         Random-walk standard deviation per frame (RMS over the axes), metres; NaN = not
         estimated (the marker is never seen by two cameras).
+    rescued : (n_frame, n_marker) ndarray of bool
+        Where the model had lost an untriangulated marker and the other markers' prediction
+        replaced it; ``world_var`` there is the replacement's whole variance, not the drift's
+        on top of the model's.
     """
 
     world: np.ndarray
     world_var: np.ndarray
     rate_std: np.ndarray
+    rescued: np.ndarray
 
 
 def _moments(r, max_lag=10):
@@ -194,10 +218,11 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
     world = np.zeros((F, M, 3))
     world_var = np.zeros((F, M, 3))
     rate = np.full(M, np.nan)
+    rescued = np.zeros((F, M), bool)
     carried = {}         # marker -> (its untriangulated frames, the 3D covariance there)
     ok = np.isfinite(q).all(-1)
     if not ok.any():
-        return SkinDrift(world, world_var, rate)
+        return SkinDrift(world, world_var, rate, rescued)
     tri = triangulate(rig, uv)                                          # (F, M, 3)
     views = np.isfinite(uv).all(-1).sum(1)                             # (F, M)
     sigma_c = camera_noise(rig, uv, tri)
@@ -210,6 +235,9 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
     tri_cov = _triangulation_variance(rig, uv, tri, sigma_c)             # (F, M, 3, 3)
     noise = np.einsum("fmai,fmab,fmbi->fmi", R, tri_cov,
                       R)                                              # its variance, per axis
+    body_R, body_p = np.full((F, 3, 3), np.nan), np.full((F, 3), np.nan)
+    body_R[ok], body_p[ok] = model.body_pose(q[ok])
+    from_others, from_others_cov = predict_from_others(tri, body_R, body_p)
     for j in range(M):
         seen = np.isfinite(resid[:, j]).all(-1) & ok
         if seen.sum() < 20:
@@ -238,11 +266,25 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
             rate[j] = np.sqrt(np.mean(qs))
             unseen = np.flatnonzero(ok & (views[:, j] < 2))
             cov = np.einsum("fia,fa,fja->fij", Rj[unseen], v[unseen], Rj[unseen])
+            carried_xyz = marker_xyz[unseen, j] + world[unseen, j]
             single = views[unseen, j] == 1
+            lost = _lost(carried_xyz, cov, from_others[unseen, j], from_others_cov[unseen, j])
+            if (lost & single).any():
+                # the one camera that sees it is the referee: a carried point its view agrees
+                # with is not lost, however far the others' prediction is
+                _, _, agrees = _follow_one_view(rig, uv[unseen[lost & single], :, j],
+                                                carried_xyz[lost & single],
+                                                cov[lost & single], sigma_c)
+                lost[np.flatnonzero(lost & single)[agrees]] = False
+            if lost.any():
+                f = unseen[lost]
+                world[f, j] = from_others[f, j] - marker_xyz[f, j]
+                cov[lost] = from_others_cov[f, j]
+                rescued[f, j] = True
             if single.any():
                 f = unseen[single]
-                xyz, cov[single] = _follow_one_view(rig, uv[f, :, j], marker_xyz[f, j]
-                                                    + world[f, j], cov[single], sigma_c)
+                xyz, cov[single], _ = _follow_one_view(rig, uv[f, :, j], marker_xyz[f, j]
+                                                       + world[f, j], cov[single], sigma_c)
                 world[f, j] = xyz - marker_xyz[f, j]
             carried[j] = (unseen, cov)
     # where a marker is not triangulated, the distances to the markers that are (where the
@@ -257,7 +299,23 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
                                      distance_mean[j], distance_std[j], j)
         world[unseen, j] = xyz - marker_xyz[unseen, j]
         world_var[unseen, j] = np.diagonal(cov, axis1=1, axis2=2)
-    return SkinDrift(world, world_var, rate)
+    return SkinDrift(world, world_var, rate, rescued)
+
+
+def _lost(carried, carried_cov, predicted, predicted_cov, threshold=LOST_MAHALANOBIS2):
+    """Where the carried points ``(n, 3)`` m, covariance ``(n, 3, 3)`` m², are implausible
+    given the other markers' prediction ``(n, 3)`` m, covariance ``(n, 3, 3)`` m² (NaN: none):
+    ``(n,)`` bool. The carried covariance is the drift's: it says how far the skin may have
+    slid, not that the model may have swung off, which is what this detects.
+    """
+    have = np.isfinite(predicted).all(-1) & np.isfinite(predicted_cov).all((-1, -2))
+    out = np.zeros(len(carried), bool)
+    if have.any():
+        r = (carried - predicted)[have]
+        S = (carried_cov + predicted_cov)[have]
+        out[have] = np.einsum("na,na->n", r, np.linalg.solve(S, r[..., None])[..., 0]) \
+            > threshold
+    return out
 
 
 #: a pair of markers whose distance varies by no more than this (sd, m, over the frames both are
@@ -334,7 +392,8 @@ def _follow_one_view(rig, uv, prior, prior_cov, sigma_c, gate=25.0):
     the prior: a Kalman update of the prior ``(n, 3)`` m, covariance ``(n, 3, 3)`` m², with the
     2D point ``uv (n, C, 2)`` px (NaN in all but one camera), linearised at the prior. A point
     more than ``sqrt(gate)`` standard deviations of the innovation off (a mislabelled click) is
-    not followed. Returns the 3D ``(n, 3)`` m and its covariance ``(n, 3, 3)`` m².
+    not followed. Returns the 3D ``(n, 3)`` m, its covariance ``(n, 3, 3)`` m² and where the
+    view was followed ``(n,)`` (the prior agrees with it to within the gate).
     """
     n = prior.shape[0]
     cam = np.argmax(np.isfinite(uv).all(-1), axis=1)                   # (n,) the one view
@@ -349,4 +408,4 @@ def _follow_one_view(rig, uv, prior, prior_cov, sigma_c, gate=25.0):
     xyz = np.where(follow[:, None], prior + np.einsum("nia,na->ni", gain, innovation), prior)
     cov = np.where(follow[:, None, None], prior_cov - gain @ S @ np.swapaxes(gain, 1, 2),
                    prior_cov)
-    return xyz, cov
+    return xyz, cov, follow
