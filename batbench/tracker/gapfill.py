@@ -83,6 +83,7 @@ def predict_from_others(tri, R, p, *, min_frames=20, iterations=30,
     shrink = D / (N + D)
     S = (1 - shrink) * S + shrink * np.diag(np.diag(S))
     factor = _calibration(X, observed, mu, S)
+    marginal = np.diag(S).reshape(-1, 3).sum(1)          # (n_used,) each marker's total variance
     blocks = observed[:, ::3]                                            # (N, n_used)
     for k, f in enumerate(frames):
         o, missing = observed[k], np.flatnonzero(~blocks[k])
@@ -94,7 +95,7 @@ def predict_from_others(tri, R, p, *, min_frames=20, iterations=30,
         for b, a in enumerate(missing):
             rows = slice(3 * b, 3 * b + 3)
             c_b = c_all[rows, rows]
-            if np.trace(c_b) > (1 - min_explained) * np.trace(S[3 * a:3 * a + 3, 3 * a:3 * a + 3]):
+            if np.trace(c_b) > (1 - min_explained) * marginal[a]:
                 continue
             mean[f, used[a]] = R[f] @ m_all[rows] + p[f]
             cov[f, used[a]] = factor[a] * R[f] @ c_b @ R[f].T
@@ -102,10 +103,11 @@ def predict_from_others(tri, R, p, *, min_frames=20, iterations=30,
 
 
 def _conditional(x, observed, mu, S, wanted):
-    """Mean and covariance of ``x[wanted]`` given ``x[observed]`` (boolean masks ``(D,)``)."""
+    """Mean ``(..., n_w)`` and covariance ``(n_w, n_w)`` of ``x[..., wanted]`` given
+    ``x[..., observed]`` (boolean masks ``(D,)``; ``x (..., D)``, rows sharing the pattern)."""
     o, w = np.flatnonzero(observed), np.flatnonzero(wanted)
     gain = np.linalg.solve(S[np.ix_(o, o)], S[np.ix_(o, w)]).T             # (n_w, n_o)
-    m = mu[w] + gain @ (x[o] - mu[o])
+    m = mu[w] + (x[..., o] - mu[o]) @ gain.T
     c = S[np.ix_(w, w)] - gain @ S[np.ix_(o, w)]
     return m, 0.5 * (c + c.T)
 
@@ -119,16 +121,16 @@ def _em_gaussian(X, observed, iterations):
     patterns, inverse = np.unique(observed, axis=0, return_inverse=True)
     inverse = inverse.ravel()
     order = np.argsort(inverse, kind="stable")
-    groups = [(np.flatnonzero(pattern), np.flatnonzero(~pattern), rows)
+    groups = [(pattern, np.flatnonzero(~pattern), rows)
               for pattern, rows in zip(patterns, np.split(order, np.flatnonzero(
                   np.diff(inverse[order])) + 1), strict=True) if not pattern.all()]
     for _ in range(iterations):
         filled = np.where(observed, X, 0.0)
         extra = np.zeros((D, D))
-        for o, m, rows in groups:
-            gain = np.linalg.solve(S[np.ix_(o, o)], S[np.ix_(o, m)]).T  # (n_m, n_o)
-            filled[np.ix_(rows, m)] = mu[m] + (X[np.ix_(rows, o)] - mu[o]) @ gain.T
-            extra[np.ix_(m, m)] += len(rows) * (S[np.ix_(m, m)] - gain @ S[np.ix_(o, m)])
+        for pattern, m, rows in groups:
+            fill, c = _conditional(X[rows], pattern, mu, S, ~pattern)
+            filled[np.ix_(rows, m)] = fill
+            extra[np.ix_(m, m)] += len(rows) * c
         mu = filled.mean(0)
         centred = filled - mu
         S, before = (centred.T @ centred + extra) / N + floor, S
