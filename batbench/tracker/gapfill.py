@@ -74,8 +74,8 @@ def predict_from_others(tri, R, p, *, min_frames=20, iterations=30,
     seen = np.isfinite(body).all(-1) & ok[:, None]
     used = np.flatnonzero(seen.sum(0) >= min_frames)
     frames = np.flatnonzero(ok & seen[:, used].any(1))
-    if used.size < 2 or frames.size < min_frames:
-        return mean, cov
+    if used.size < 2 or frames.size < min_frames or seen[np.ix_(frames, used)].all():
+        return mean, cov                     # (the last: every marker triangulated throughout)
     X = body[np.ix_(frames, used)].reshape(len(frames), -1)              # (N, D)
     observed = np.repeat(seen[np.ix_(frames, used)], 3, axis=1)           # (N, D)
     mu, S = _em_gaussian(X, observed, iterations)
