@@ -269,13 +269,13 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
             carried_xyz = marker_xyz[unseen, j] + world[unseen, j]
             single = views[unseen, j] == 1
             lost = _lost(carried_xyz, cov, from_others[unseen, j], from_others_cov[unseen, j])
-            if (lost & single).any():
+            contested = np.flatnonzero(lost & single)
+            if contested.size:
                 # the one camera that sees it is the referee: a carried point its view agrees
                 # with is not lost, however far the others' prediction is
-                _, _, agrees = _follow_one_view(rig, uv[unseen[lost & single], :, j],
-                                                carried_xyz[lost & single],
-                                                cov[lost & single], sigma_c)
-                lost[np.flatnonzero(lost & single)[agrees]] = False
+                _, _, agrees = _follow_one_view(rig, uv[unseen[contested], :, j],
+                                                carried_xyz[contested], cov[contested], sigma_c)
+                lost[contested[agrees]] = False
             if lost.any():
                 f = unseen[lost]
                 world[f, j] = from_others[f, j] - marker_xyz[f, j]
