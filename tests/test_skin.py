@@ -179,16 +179,20 @@ def test_a_replaced_point_states_the_replacements_variance_alone():
     ds = xr.Dataset({"marker_xyz": (("frame", "marker", "xyz_axis"), np.zeros((F, M, 3))),
                      "marker_xyz_std": (("frame", "marker", "xyz_axis"),
                                         np.full((F, M, 3), 0.05))})
-    rescued = np.zeros((F, M), bool)
+    rescued, fused = np.zeros((F, M), bool), np.zeros((F, M), bool)
     rescued[2, 1] = True
+    fused[3, 0] = True
     drift = SkinDrift(np.full((F, M, 3), 1e-3), np.full((F, M, 3), 1e-4), np.full(M, 1e-5),
-                      rescued)
+                      rescued, fused)
     out = with_skin_drift(ds, drift)
     std = out["marker_xyz_std"].values
     np.testing.assert_allclose(std[2, 1], 1e-2)
-    np.testing.assert_allclose(std[~rescued], np.hypot(0.05, 1e-2))
+    np.testing.assert_allclose(std[3, 0], 1e-2)         # the fusion's variance holds the model's
+    np.testing.assert_allclose(std[~(rescued | fused)], np.hypot(0.05, 1e-2))
     np.testing.assert_allclose(out["marker_xyz"].values, 1e-3)
     assert out.attrs["skin_rescued"] == 1 and out["skin_rescued"].values[2, 1] == 1
+    assert out.attrs["skin_fused"] == 1 and out["skin_rescued"].values[3, 0] == 2
+    assert (out["skin_rescued"].values > 0).sum() == 2
 
 
 def test_the_one_view_outranks_the_others_prediction(monkeypatch):
@@ -208,3 +212,57 @@ def test_the_one_view_outranks_the_others_prediction(monkeypatch):
     assert drift.rescued[views == 0].all()
     assert not drift.rescued[views == 1].any() and (views == 1).sum() > 100
     assert not drift.rescued[views >= 2].any()
+
+
+def test_a_much_surer_prediction_is_fused_with_a_carried_point_that_says_it_does_not_know(
+        monkeypatch):
+    """The model carries each marker through its gap where it is, but says it may be 30 mm
+    off (a half-rate wingtip: the drift's random walk has grown): the others' prediction,
+    good to 2 mm and saying so, is fused with it, and the fused point is as good and as honest
+    as the prediction. Where the carried point states millimetres, nothing is fused."""
+    import batbench.tracker.skin as skin
+
+    model, rig, q, xyz, truth, uv = _flight()
+    rng = np.random.default_rng(5)
+    sd = 2e-3
+    guess = truth + rng.normal(0, sd, truth.shape)
+
+    def sure(tri, R, p):
+        return guess, np.broadcast_to(np.eye(3) * sd**2, (*tri.shape, 3))
+
+    monkeypatch.setattr(skin, "predict_from_others", sure)
+    gap = ~np.isfinite(uv).all(-1).any(1)                               # no camera sees it
+    assert gap.sum() >= 20 * model.n_marker
+    unsure = np.where(gap[..., None], 0.03**2, 1e-8) * np.ones(3)      # (F, M, 3) m²
+    drift = skin.estimate_skin_drift(model, rig, q, xyz, uv, marker_var=unsure)
+    assert drift.fused[gap].mean() > 0.9 and not drift.fused[~gap].any()
+    assert not drift.rescued[gap].any()            # no disagreement: none taken as lost
+    err = (xyz + drift.world - truth)[gap]
+    assert np.median(np.linalg.norm(err, axis=-1)) < 1.3 * np.median(
+        np.linalg.norm((guess - truth)[gap], axis=-1))
+    z = err / np.sqrt(drift.world_var[gap])
+    assert 0.85 < np.mean(np.abs(z) < 2) <= 1.0
+    # the carried point's own few millimetres: it is kept
+    sure_of_itself = skin.estimate_skin_drift(model, rig, q, xyz, uv)
+    assert not sure_of_itself.fused.any()
+
+
+def test_the_one_view_vetoes_a_fusion_with_a_prediction_it_contradicts(monkeypatch):
+    """A prediction 60 mm off and sure of itself, a carried point that states 30 mm: where one
+    camera sees the marker where the carried point is, the prediction is neither taken nor
+    fused; where no camera does, nothing speaks against it."""
+    import batbench.tracker.skin as skin
+
+    model, rig, q, xyz, truth, uv = _flight(one_view=True)
+    views = np.isfinite(uv).all(-1).sum(1)
+
+    def wrong(tri, R, p):
+        return truth + [0.06, 0.0, 0.0], np.broadcast_to(np.eye(3) * 1e-6, (*tri.shape, 3))
+
+    monkeypatch.setattr(skin, "predict_from_others", wrong)
+    unsure = np.where((views < 2)[..., None], 0.03**2, 1e-8) * np.ones(3)
+    drift = skin.estimate_skin_drift(model, rig, q, xyz, uv, marker_var=unsure)
+    one = views == 1
+    assert one.sum() > 100
+    assert not drift.rescued[one].any() and not drift.fused[one].any()
+    assert (drift.rescued | drift.fused)[views == 0].all()

@@ -35,10 +35,14 @@ covariance, and where the carried point is further from that prediction than
 :data:`LOST_MAHALANOBIS2` allows, and the one camera that may see it does not agree with the
 carried point, the prediction replaces it (``rescued``). A prediction the others barely
 inform (trunk markers alone, for a hand-wing marker) is no argument and is not made
-(:data:`~batbench.tracker.gapfill.MIN_EXPLAINED`). Where the two
-agree, the carried point is kept as it is: fusing the two everywhere was tried and made the
-well-tracked points worse (the prediction is good to 10-14 mm on a wingtip, the model to a
-few where it has not lost it). Last, wherever a marker is not triangulated, the markers that
+(:data:`~batbench.tracker.gapfill.MIN_EXPLAINED`). Where the two agree, the carried point is
+kept as it is (fusing the two everywhere was tried and made the well-tracked points worse: the
+prediction is good to 10-14 mm on a wingtip, the model to a few where it has not lost it),
+unless it says it does not know: its variance, the model's and the drift's, more than
+:data:`SURER_VARIANCE_RATIO` times the prediction's (a long gap at half a lab's frame rate,
+where the drift's random walk has grown to centimetres). There the two are fused by their
+covariances (``fused``), unless the one camera that may see the marker contradicts the
+prediction. Last, wherever a marker is not triangulated, the markers that
 are and whose distance to it the data show near-rigid (``RIGID_PAIR_STD``) hold it at that
 distance: on a single camera's ray they fix the depth, in a gap they keep the point on its
 bone. A residual more than 5 standard deviations from what is expected (a mislabelled click)
@@ -66,6 +70,18 @@ __all__ = ["LOST_MAHALANOBIS2", "SkinDrift", "camera_noise", "estimate_skin_drif
 #: replaced where the covariances are honest
 LOST_MAHALANOBIS2 = 16.27
 
+#: where the carried point's variance (trace, the model's and the drift's) is more than this
+#: many times the other markers' prediction's, the two are fused by their covariances (the
+#: prediction's standard deviation half the carried one's or less). The prediction's stated
+#: covariance is honest on the lab-like Brown flights' untriangulated points; the carried
+#: point's is not, where it is wide: often better than it says at the full rate, often lost at
+#: half the rate. Measured offline on kept tracks, re-followed (the untriangulated points' p95
+#: against the true 3D): ratio 4 takes the full rate's filtered 6.7 -> 5.8 mm and smoothed
+#: 4.2 -> 4.0 mm, half the rate's filtered 18.1 -> 13.8 mm (10.3 -> 8.9 on a second draw) and
+#: smoothed 13.6 -> 12.7 mm; ratio 6-9 keep less of that, and ratio 1-2 (the model's variance
+#: left out) took the full rate's smoothed p95 up to 4.4-4.9 mm.
+SURER_VARIANCE_RATIO = 4.0
+
 
 @dataclass(frozen=True)
 class SkinDrift:
@@ -84,12 +100,17 @@ class SkinDrift:
         Where the model had lost an untriangulated marker and the other markers' prediction
         replaced it; ``world_var`` there is the replacement's whole variance, not the drift's
         on top of the model's.
+    fused : (n_frame, n_marker) ndarray of bool
+        Where the other markers' prediction was much surer than the carried point
+        (:data:`SURER_VARIANCE_RATIO`) and the two were fused; ``world_var`` there is the
+        fusion's whole variance, the model's included.
     """
 
     world: np.ndarray
     world_var: np.ndarray
     rate_std: np.ndarray
     rescued: np.ndarray
+    fused: np.ndarray
 
 
 def _moments(r, max_lag=10):
@@ -192,7 +213,8 @@ def _triangulation_variance(rig, uv, tri, sigma_c):
     return cov
 
 
-def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDrift:
+def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None,
+                        marker_var=None) -> SkinDrift:
     """Each marker's slow drift about the model, from its triangulated 3D (see module doc).
 
     Parameters
@@ -208,6 +230,10 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
         The 2D points, OpenCV pixels (NaN = none), markers in ``model.marker_names`` order.
     scale : (n_frame,) ndarray, optional
         The tracker's size factor per frame.
+    marker_var : (n_frame, n_marker, 3) ndarray, optional
+        The track's variance of ``marker_xyz`` per world axis, m² (``marker_xyz_std`` squared):
+        the carried point's uncertainty beyond the drift's, weighed against the other markers'
+        prediction where that is much surer (default: none, the drift's alone).
 
     Returns
     -------
@@ -219,10 +245,12 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
     world_var = np.zeros((F, M, 3))
     rate = np.full(M, np.nan)
     rescued = np.zeros((F, M), bool)
+    fused = np.zeros((F, M), bool)
+    model_var = np.zeros((F, M, 3)) if marker_var is None else np.nan_to_num(marker_var)
     carried = {}         # marker -> (its untriangulated frames, the 3D covariance there)
     ok = np.isfinite(q).all(-1)
     if not ok.any():
-        return SkinDrift(world, world_var, rate, rescued)
+        return SkinDrift(world, world_var, rate, rescued, fused)
     tri = triangulate(rig, uv)                                          # (F, M, 3)
     views = np.isfinite(uv).all(-1).sum(1)                             # (F, M)
     sigma_c = camera_noise(rig, uv, tri)
@@ -276,6 +304,23 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
                 _, _, agrees = _follow_one_view(rig, uv[unseen[contested], :, j],
                                                 carried_xyz[contested], cov[contested], sigma_c)
                 lost[contested[agrees]] = False
+            # a long gap at a low frame rate: the drift's random walk says the carried point
+            # may be centimetres off, and the others know better; the two are fused, unless the
+            # one camera that may see it contradicts the others' prediction
+            whole = cov + model_var[unseen, j][:, :, None] * np.eye(3)
+            surer = _surer(whole, from_others_cov[unseen, j]) & ~lost
+            contested = np.flatnonzero(surer & single)
+            if contested.size:
+                f = unseen[contested]
+                _, _, agrees = _follow_one_view(rig, uv[f, :, j], from_others[f, j],
+                                                from_others_cov[f, j], sigma_c)
+                surer[contested[~agrees]] = False
+            if surer.any():
+                f = unseen[surer]
+                xyz, cov[surer] = _fuse(carried_xyz[surer], whole[surer], from_others[f, j],
+                                        from_others_cov[f, j])
+                world[f, j] = xyz - marker_xyz[f, j]
+                fused[f, j] = True
             if lost.any():
                 f = unseen[lost]
                 world[f, j] = from_others[f, j] - marker_xyz[f, j]
@@ -299,7 +344,7 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None) -> SkinDri
                                      distance_mean[j], distance_std[j], j)
         world[unseen, j] = xyz - marker_xyz[unseen, j]
         world_var[unseen, j] = np.diagonal(cov, axis1=1, axis2=2)
-    return SkinDrift(world, world_var, rate, rescued)
+    return SkinDrift(world, world_var, rate, rescued, fused)
 
 
 def _lost(carried, carried_cov, predicted, predicted_cov, threshold=LOST_MAHALANOBIS2):
@@ -316,6 +361,25 @@ def _lost(carried, carried_cov, predicted, predicted_cov, threshold=LOST_MAHALAN
         out[have] = np.einsum("na,na->n", r, np.linalg.solve(S, r[..., None])[..., 0]) \
             > threshold
     return out
+
+
+def _surer(carried_cov, predicted_cov, ratio=SURER_VARIANCE_RATIO):
+    """Where the other markers' prediction, covariance ``(n, 3, 3)`` m² (NaN: none), is much
+    surer than the carried point, covariance ``(n, 3, 3)`` m²: ``(n,)`` bool (the carried
+    trace more than ``ratio`` times the prediction's)."""
+    have = np.isfinite(predicted_cov).all((-1, -2))
+    out = np.zeros(len(carried_cov), bool)
+    out[have] = np.trace(carried_cov[have], axis1=1, axis2=2) \
+        > ratio * np.trace(predicted_cov[have], axis1=1, axis2=2)
+    return out
+
+
+def _fuse(a, a_cov, b, b_cov):
+    """Two independent estimates ``(n, 3)`` m of the same points, covariances ``(n, 3, 3)``
+    m², fused: the mean ``(n, 3)`` and covariance ``(n, 3, 3)`` (a Kalman update of ``a``
+    with ``b``)."""
+    gain = np.swapaxes(np.linalg.solve(a_cov + b_cov, a_cov), 1, 2)   # A (A + B)^-1
+    return a + np.einsum("nij,nj->ni", gain, b - a), a_cov - gain @ a_cov
 
 
 #: a pair of markers whose distance varies by no more than this (sd, m, over the frames both are

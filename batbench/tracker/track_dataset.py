@@ -106,27 +106,33 @@ def with_skin_drift(ds: xr.Dataset, drift) -> xr.Dataset:
         A track (filtered or smoothed).
     drift : SkinDrift
         :func:`batbench.tracker.skin.estimate_skin_drift` of that track: ``world (F, M, 3)``
-        m, ``world_var (F, M, 3)`` m², ``rate_std (M,)`` m, ``rescued (F, M)``.
+        m, ``world_var (F, M, 3)`` m², ``rate_std (M,)`` m, ``rescued (F, M)``,
+        ``fused (F, M)``.
 
     Returns
     -------
     xarray.Dataset
         ``marker_xyz`` moved by the drift, ``marker_xyz_std`` with its variance (where a
-        lost marker was replaced by the other markers' prediction, that prediction's alone),
-        the drift as ``skin_drift`` and ``skin_drift_rate``, the replacements as
-        ``skin_rescued`` (1 where made), and the attributes ``skin_drift = 1`` and
-        ``skin_rescued`` (how many).
+        lost marker was replaced by the other markers' prediction, that prediction's alone;
+        where it was fused with it, the fusion's), the drift as ``skin_drift`` and
+        ``skin_drift_rate``, the other markers' part as ``skin_rescued`` (1 where the
+        prediction replaced the point, 2 where it was fused with it), and the attributes
+        ``skin_drift = 1``, ``skin_rescued`` and ``skin_fused`` (how many of each).
     """
     # a shallow copy: only the 3D markers change (a long flight's chol_cov is not copied)
     ds = ds.copy(deep=False)
     ds["marker_xyz"] = ds["marker_xyz"] + drift.world
-    kept = xr.DataArray(~drift.rescued, dims=(schema.FRAME, schema.MARKER))
+    kept = xr.DataArray(~(drift.rescued | drift.fused), dims=(schema.FRAME, schema.MARKER))
     ds["marker_xyz_std"] = np.sqrt((ds["marker_xyz_std"] ** 2).where(kept, 0.0)
                                    + drift.world_var)
-    ds["skin_rescued"] = ((schema.FRAME, schema.MARKER), drift.rescued.astype(np.int8),
+    ds["skin_rescued"] = ((schema.FRAME, schema.MARKER),
+                          np.where(drift.rescued, 1, np.where(drift.fused, 2, 0)).astype(np.int8),
                           {"long_name": "1 where the model had lost the untriangulated "
-                                        "marker and the other markers' prediction replaced it"})
+                                        "marker and the other markers' prediction replaced it, "
+                                        "2 where that prediction was much surer and was fused "
+                                        "with the carried point"})
     ds.attrs["skin_rescued"] = int(drift.rescued.sum())
+    ds.attrs["skin_fused"] = int(drift.fused.sum())
     ds["skin_drift"] = ((schema.FRAME, schema.MARKER, schema.XYZ_AXIS), drift.world,
                         {"long_name": "slow skin sliding of the marker about its "
                                       "personalised offset (world axes)", "units": "m"})

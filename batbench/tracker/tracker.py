@@ -556,7 +556,8 @@ class Tracker(UserEdits, TrackReadout, Interaction):
         scale = ds["state_mean"].values[:, self.layout.scale_index] if self.layout.has_scale \
             else None
         drift = estimate_skin_drift(self.model, self.rig, q, ds["marker_xyz"].values,
-                                    self._obs[1], scale=scale)
+                                    self._obs[1], scale=scale,
+                                    marker_var=ds["marker_xyz_std"].values ** 2)
         return with_skin_drift(ds, drift)
 
     def _blas_limits(self):
