@@ -72,14 +72,16 @@ LOST_MAHALANOBIS2 = 16.27
 
 #: where the carried point's variance (trace, the model's and the drift's) is more than this
 #: many times the other markers' prediction's, the two are fused by their covariances (the
-#: prediction's standard deviation half the carried one's or less). The prediction's stated
-#: covariance is honest on the lab-like Brown flights' untriangulated points; the carried
-#: point's is not, where it is wide: often better than it says at the full rate, often lost at
-#: half the rate. Measured offline on kept tracks, re-followed (the untriangulated points' p95
-#: against the true 3D): ratio 4 takes the full rate's filtered 6.7 -> 5.8 mm and smoothed
-#: 4.2 -> 4.0 mm, half the rate's filtered 18.1 -> 13.8 mm (10.3 -> 8.9 on a second draw) and
-#: smoothed 13.6 -> 12.7 mm; ratio 6-9 keep less of that, and ratio 1-2 (the model's variance
-#: left out) took the full rate's smoothed p95 up to 4.4-4.9 mm.
+#: prediction's standard deviation half the carried one's or less). On the lab-like Brown
+#: flights' untriangulated points the prediction's stated covariance is about right (median
+#: squared Mahalanobis distance 2.2-3.0, 2.37 expected; a little hopeful where it is fused:
+#: ±2 sd per axis holds 79-94% there); the carried point's is not, where it is wide: often
+#: better than it says at the full rate, often lost at half the rate. Measured offline on
+#: kept tracks, re-followed (the untriangulated points' p95 against the true 3D): ratio 4
+#: takes the full rate's filtered 6.7 -> 5.8 mm and smoothed 4.2 -> 4.0 mm, half the rate's
+#: filtered 18.1 -> 13.8 mm (10.3 -> 8.9 on a second draw) and smoothed 13.6 -> 12.7 mm;
+#: ratio 6-9 keep less of that, and ratio 1-2 (the model's variance left out) took the full
+#: rate's smoothed p95 up to 4.4-4.9 mm.
 SURER_VARIANCE_RATIO = 4.0
 
 
