@@ -297,40 +297,34 @@ def estimate_skin_drift(model, rig, q, marker_xyz, uv, *, scale=None,
             unseen = np.flatnonzero(ok & (views[:, j] < 2))
             cov = np.einsum("fia,fa,fja->fij", Rj[unseen], v[unseen], Rj[unseen])
             carried_xyz = marker_xyz[unseen, j] + world[unseen, j]
+            uv_j = uv[unseen, :, j]
             single = views[unseen, j] == 1
-            lost = _lost(carried_xyz, cov, from_others[unseen, j], from_others_cov[unseen, j])
-            contested = np.flatnonzero(lost & single)
-            if contested.size:
-                # the one camera that sees it is the referee: a carried point its view agrees
-                # with is not lost, however far the others' prediction is
-                _, _, agrees = _follow_one_view(rig, uv[unseen[contested], :, j],
-                                                carried_xyz[contested], cov[contested], sigma_c)
-                lost[contested[agrees]] = False
+            pred, pred_cov = from_others[unseen, j], from_others_cov[unseen, j]
+            lost = _lost(carried_xyz, cov, pred, pred_cov)
+            # the one camera that sees it is the referee: a carried point its view agrees with
+            # is not lost, however far the others' prediction is
+            lost &= ~_view_agrees(rig, uv_j, carried_xyz, cov, sigma_c, lost & single)
             # a long gap at a low frame rate: the drift's random walk says the carried point
             # may be centimetres off, and the others know better; the two are fused, unless the
             # one camera that may see it contradicts the others' prediction
             whole = cov + model_var[unseen, j][:, :, None] * np.eye(3)
-            surer = _surer(whole, from_others_cov[unseen, j]) & ~lost
-            contested = np.flatnonzero(surer & single)
-            if contested.size:
-                f = unseen[contested]
-                _, _, agrees = _follow_one_view(rig, uv[f, :, j], from_others[f, j],
-                                                from_others_cov[f, j], sigma_c)
-                surer[contested[~agrees]] = False
+            surer = _surer(whole, pred_cov) & ~lost
+            contested = surer & single
+            surer &= ~(contested & ~_view_agrees(rig, uv_j, pred, pred_cov, sigma_c, contested))
             if surer.any():
                 f = unseen[surer]
-                xyz, cov[surer] = _fuse(carried_xyz[surer], whole[surer], from_others[f, j],
-                                        from_others_cov[f, j])
+                xyz, cov[surer] = _fuse(carried_xyz[surer], whole[surer], pred[surer],
+                                        pred_cov[surer])
                 world[f, j] = xyz - marker_xyz[f, j]
                 fused[f, j] = True
             if lost.any():
                 f = unseen[lost]
-                world[f, j] = from_others[f, j] - marker_xyz[f, j]
-                cov[lost] = from_others_cov[f, j]
+                world[f, j] = pred[lost] - marker_xyz[f, j]
+                cov[lost] = pred_cov[lost]
                 rescued[f, j] = True
             if single.any():
                 f = unseen[single]
-                xyz, cov[single], _ = _follow_one_view(rig, uv[f, :, j], marker_xyz[f, j]
+                xyz, cov[single], _ = _follow_one_view(rig, uv_j[single], marker_xyz[f, j]
                                                        + world[f, j], cov[single], sigma_c)
                 world[f, j] = xyz - marker_xyz[f, j]
             carried[j] = (unseen, cov)
@@ -362,6 +356,17 @@ def _lost(carried, carried_cov, predicted, predicted_cov, threshold=LOST_MAHALAN
         S = (carried_cov + predicted_cov)[have]
         out[have] = np.einsum("na,na->n", r, np.linalg.solve(S, r[..., None])[..., 0]) \
             > threshold
+    return out
+
+
+def _view_agrees(rig, uv, xyz, cov, sigma_c, where):
+    """Where ``where`` ``(n,)`` (points one camera sees, ``uv (n, C, 2)`` px), whether that
+    view agrees with the 3D ``xyz (n, 3)`` m, covariance ``(n, 3, 3)`` m², to within
+    :func:`_follow_one_view`'s gate: ``(n,)`` bool, False outside ``where``."""
+    out = np.zeros(len(where), bool)
+    at = np.flatnonzero(where)
+    if at.size:
+        out[at] = _follow_one_view(rig, uv[at], xyz[at], cov[at], sigma_c)[2]
     return out
 
 
