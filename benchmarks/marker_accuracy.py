@@ -33,13 +33,16 @@ the NIS per measurement, and the markers' 3D error against the truth.
 
 Usage: ``python benchmarks/marker_accuracy.py [--seeds 11 12] [--frames 240]
 [--variants shipped paper pose-prior] [--kinds "as trained" "legs shifted"] [--mismatch]
-[--oracle] [--no-twelve] [--no-sample] [--json]``
+[--oracle] [--calibration-error PX] [--no-twelve] [--no-sample] [--json]``
 
 Each mismatched flight also reports, per tip hinge (knee; the d3-d5 PIP joints), the part of
 its angle that no recording shows (:func:`hinge_floor`): a marker's offset in its bone's
 bending plane at the end of a bone that carries nothing else is, in every pose, a constant
 turn of that hinge, so the error there is what the offset prior leaves (about offset sd / bone
 length: 7 degrees at bat52's 24 mm tibia with 3 mm offsets). It bounds the worst joint.
+
+``--calibration-error PX`` sets the mismatched flights' calibration error (default 1 px; 0
+writes the rig that rendered), to tell what the calibration costs from what the animal does.
 
 ``--oracle`` adds each mismatched flight tracked with its true animal given (true bone lengths
 and marker offsets, ``--animal`` as a user gives a known animal): the floor that a perfect
@@ -201,6 +204,7 @@ def evaluate_mismatch(path, *, markers=None, oracle=False):
         if np.isfinite(z_off).any() else None,
         "bone_length_rel_error": dict(zip(names_seg, rel.tolist(), strict=True)),
         "nis_per_measurement": float(np.nanmean(ds.nis / ds.n_measurements)),
+        "calibration_rms_px": float(truth.attrs.get("calibration_rms_px", 0.0)),
         "marker_error_median_m": float(np.nanmedian(err3d)),
         "marker_error_p95_m": float(np.nanpercentile(err3d, 95)),
         "diverged_frames": int(ds.diverged.sum()),
@@ -266,6 +270,10 @@ def main(argv=None):
                         help="also flights of an animal that is not the model (see MISMATCH)")
     parser.add_argument("--oracle", action="store_true",
                         help="with --mismatch: also track each flight given its true animal")
+    parser.add_argument("--calibration-error", type=float,
+                        default=MISMATCH["calibration_error"], metavar="PX",
+                        help="with --mismatch: the written calibration's error, px RMS (0: the "
+                             "rig that rendered, which shows what a calibration's error costs)")
     parser.add_argument("--no-twelve", action="store_true",
                         help="with --mismatch: skip the 12-marker runs")
     parser.add_argument("--json", action="store_true")
@@ -295,8 +303,10 @@ def main(argv=None):
                       f"frames/s, filter {r['filter_share']:.0%} of it")
         if args.mismatch:
             for seed in args.seeds:
-                out = Path(tmp) / f"seed{seed}_mismatch"
-                simulate(out, SimulationConfig(seed=seed, n_frames=args.frames, **MISMATCH),
+                animal = {**MISMATCH, "calibration_error": args.calibration_error}
+                out = Path(tmp) / (f"seed{seed}_mismatch" + (
+                    "" if animal == MISMATCH else f"_calibration{args.calibration_error:g}px"))
+                simulate(out, SimulationConfig(seed=seed, n_frames=args.frames, **animal),
                          progress=False)
                 runs = [(None, False)] + ([(None, True)] if args.oracle else []) + (
                     [] if args.no_twelve else [(TWELVE, False)])

@@ -27,6 +27,22 @@ def test_marker_accuracy_fast_version(benchmarks, capsys):
     assert len(out) == 4 + 1
 
 
+def test_marker_accuracy_mismatch_fast_version(benchmarks, capsys):
+    """A mismatched animal, personalised; ``--calibration-error 0`` writes the rig that
+    rendered (the control that tells what a calibration's error costs)."""
+    marker_accuracy = benchmarks("marker_accuracy")
+    marker_accuracy.main(["--no-sample", "--seeds", "21", "--frames", "30", "--variants",
+                          "--kinds", "--mismatch", "--no-twelve", "--calibration-error", "0",
+                          "--json"])
+    out = capsys.readouterr().out.strip().splitlines()
+    (row,) = json.loads(out[-1])["mismatched"]
+    assert row["sequence"] == "seed21_mismatch_calibration0px"
+    assert row["calibration_rms_px"] == 0.0
+    assert row["frames"] == 30 and row["tracked_every_frame"]
+    assert 0 < row["filtered"]["rms"] < 10
+    assert 0 < row["bone_length_median_abs_rel_error"] < 0.2
+
+
 def test_motion_prior_scripts_fast_version(benchmarks, capsys):
     estimate = benchmarks("estimate_motion_prior")
     estimate.main([])                              # prints, writes nothing without --write
