@@ -408,9 +408,10 @@ def track_flight(spec: FlightSpec, out_dir) -> dict:
         seconds = time.perf_counter() - start
         summary = _summarise(partial)
         final = out_dir / f"{spec.name}.nc"
-        animal = partial.with_suffix(".animal.toml")
-        if animal.exists():
-            os.replace(animal, out_dir / f"{spec.name}.animal.toml")
+        for suffix in (".animal.toml", ".calibration.toml"):     # personalised: what it learnt
+            learnt = partial.with_suffix(suffix)
+            if learnt.exists():
+                os.replace(learnt, out_dir / f"{spec.name}{suffix}")
         os.replace(partial, final)
     finally:
         for leftover in out_dir.glob(f"{stem}*"):

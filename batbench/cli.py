@@ -187,6 +187,11 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
                         "(RESULT.animal.toml); default: estimate them from this recording")
     p.add_argument("--no-personalise", action="store_true",
                    help="use the model's own bone lengths and marker positions")
+    p.add_argument("--refine-calibration", action="store_true",
+                   help="refine the cameras from the recording while personalising, track "
+                        "through the refined rig and write it as RESULT.calibration.toml "
+                        "(truer joint angles under a calibration pixels off; the 3D leaves "
+                        "your own triangulation by about the calibration's error)")
     p.add_argument("--prior", metavar="PRIOR.toml",
                    help="motion prior from your own flights (`batbench prior estimate`) "
                         "instead of the model's shipped one")
@@ -228,7 +233,8 @@ def _track(args: argparse.Namespace) -> int:
     if args.cross_cov and not args.smooth:
         raise InputError("--cross-cov is the smoother's: give --smooth as well")
     model = load(args.model)
-    config = TrackerConfig(allow_unobserved=args.allow_unobserved, prior=args.prior)
+    config = TrackerConfig(allow_unobserved=args.allow_unobserved, prior=args.prior,
+                           refine_calibration=args.refine_calibration)
     if args.individual is not None and not args.dlc:
         raise InputError("--individual picks an animal in --dlc files; there are none")
     if args.dlc:
@@ -330,6 +336,13 @@ def _track(args: argparse.Namespace) -> int:
                               lengths_std=p.lengths_std, offsets_std=p.offsets_std,
                               note=f"personalised from {source}")
         print(f"wrote {animal} (reuse it for this bat's other flights with --animal)")
+        if p.rig is not None:
+            from batbench.io.calibration import write_calibration
+
+            refined = Path(args.out).with_suffix(".calibration.toml")
+            write_calibration(p.rig, refined, metadata={
+                "note": f"refined by batbench track from {source} (the track is through it)"})
+            print(f"wrote {refined} (the calibration as this recording refined it)")
     tracked = int(ds["q"].notnull().all("dof").sum())
     print(f"wrote {args.out}: {tracked} frames tracked, {int(ds['diverged'].sum())} flagged, "
           f"mean NIS per measurement {float((ds['nis'] / ds['n_measurements']).mean()):.2f}")

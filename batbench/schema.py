@@ -116,6 +116,9 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
                                                    "skin-marker offset"),
     "camera_sigma": ((CAMERA,), PIXEL_UNITS, "2D noise of the camera's measurements about the "
                                          "model, estimated from the recording"),
+    "calibration_shift": ((CAMERA,), PIXEL_UNITS, "RMS image motion of the animal's markers by "
+                                              "the camera's refinement from the recording "
+                                              "(the track is through the refined rig)"),
     # markerless 2D imports (DeepLabCut, SLEAP): the likelihood and the likelihood -> sigma
     # mapping estimated from the recording (batbench.io.markerless)
     "likelihood": ((FRAME, CAMERA, MARKER), "1", "the 2D tracker's likelihood of the point "
@@ -136,7 +139,8 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
 #: variables whose values are pixels / square pixels (units "1" and a comment, see PIXEL_UNITS)
 PIXEL_VARIABLES = (
     "uv", "sigma", "observed_uv", "observed_sigma", "predicted_uv", "reprojection_error",
-    "camera_sigma", "click_uv", "click_sigma", "correction_uv", "correction_sigma",
+    "camera_sigma", "calibration_shift", "click_uv", "click_sigma", "correction_uv",
+    "correction_sigma",
 )
 SQUARE_PIXEL_VARIABLES = ("predicted_uv_cov",)
 

@@ -33,7 +33,8 @@ the NIS per measurement, and the markers' 3D error against the truth.
 
 Usage: ``python benchmarks/marker_accuracy.py [--seeds 11 12] [--frames 240]
 [--variants shipped paper pose-prior] [--kinds "as trained" "legs shifted"] [--mismatch]
-[--oracle] [--calibration-error PX] [--no-twelve] [--no-sample] [--json]``
+[--oracle] [--calibration-error PX] [--refine-calibration] [--no-twelve] [--no-sample]
+[--json]``
 
 Each mismatched flight also reports, per tip hinge (knee; the d3-d5 PIP joints), the part of
 its angle that no recording shows (:func:`hinge_floor`): a marker's offset in its bone's
@@ -42,7 +43,8 @@ turn of that hinge, so the error there is what the offset prior leaves (about of
 length: 7 degrees at bat52's 24 mm tibia with 3 mm offsets). It bounds the worst joint.
 
 ``--calibration-error PX`` sets the mismatched flights' calibration error (default 1 px; 0
-writes the rig that rendered), to tell what the calibration costs from what the animal does.
+writes the rig that rendered), to tell what the calibration costs from what the animal does;
+``--refine-calibration`` personalises with the cameras refined from the recording.
 
 ``--oracle`` adds each mismatched flight tracked with its true animal given (true bone lengths
 and marker offsets, ``--animal`` as a user gives a known animal): the floor that a perfect
@@ -156,7 +158,7 @@ def hinge_floor(truth, model_name="bat52"):
     return out
 
 
-def evaluate_mismatch(path, *, markers=None, oracle=False):
+def evaluate_mismatch(path, *, markers=None, oracle=False, refine_calibration=False):
     """A mismatched flight tracked with personalisation (all markers, or a subset, no clicks);
     ``oracle``: given the true animal instead (what personalisation could at best reach)."""
     seq = open_sequence(path)
@@ -169,7 +171,8 @@ def evaluate_mismatch(path, *, markers=None, oracle=False):
         tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps,
                           animal=true_animal(seq.truth))
     else:
-        tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps, personalise=True)
+        tracker = Tracker(rig=seq.rig, observations=obs, fps=seq.fps, personalise=True,
+                          config=TrackerConfig(refine_calibration=refine_calibration))
     tracker.initialize()
     tracker.run(progress=False)
     elapsed = time.perf_counter() - start
@@ -190,7 +193,7 @@ def evaluate_mismatch(path, *, markers=None, oracle=False):
                            - truth.marker_xyz.sel(marker=names).values, axis=-1)
     return {
         "sequence": f"{Path(path).name}" + ("" if markers is None else f" ({len(names)} markers)")
-        + (" oracle" if oracle else ""),
+        + (" oracle" if oracle else "") + (" refined" if refine_calibration else ""),
         "frames": tracker.n_frames,
         "filtered": errors(ds, truth),
         "smoothed": errors(smoothed, truth),
@@ -274,6 +277,9 @@ def main(argv=None):
                         default=MISMATCH["calibration_error"], metavar="PX",
                         help="with --mismatch: the written calibration's error, px RMS (0: the "
                              "rig that rendered, which shows what a calibration's error costs)")
+    parser.add_argument("--refine-calibration", action="store_true",
+                        help="with --mismatch: personalise with the cameras refined "
+                             "(TrackerConfig.refine_calibration)")
     parser.add_argument("--no-twelve", action="store_true",
                         help="with --mismatch: skip the 12-marker runs")
     parser.add_argument("--json", action="store_true")
@@ -311,7 +317,8 @@ def main(argv=None):
                 runs = [(None, False)] + ([(None, True)] if args.oracle else []) + (
                     [] if args.no_twelve else [(TWELVE, False)])
                 for markers, oracle in runs:
-                    r = evaluate_mismatch(out, markers=markers, oracle=oracle)
+                    r = evaluate_mismatch(out, markers=markers, oracle=oracle,
+                                          refine_calibration=args.refine_calibration)
                     mismatched.append(r)
                     f, s = r["filtered"], r["smoothed"]
                     print(f"mismatched {r['sequence']:>24}: filtered {f['rms']:.2f} deg (worst "

@@ -226,3 +226,67 @@ def test_hinge_floor_reads_the_turn_a_bending_offset_stands_for(benchmarks):
                                     "d5_pip_flexion")}
     assert floor.pop("left_knee_flexion") == pytest.approx(-6.0, abs=1e-9)
     assert np.allclose(list(floor.values()), 0.0)
+
+
+@pytest.fixture(scope="module")
+def miscalibrated(mismatched):
+    """The mismatched recording, its calibration written 1.5 px RMS off the rig that rendered
+    it (rotations, translations, focal lengths, principal points, as real calibrations err)."""
+    from batbench.sim.rig import perturb_rig
+
+    seq, animal, q, uv, _ = mismatched
+    points = animal.marker_positions(q)
+    given = perturb_rig(seq.rig, points, 1.5, rng=3)
+    mean, std = _prior()
+    fits = {refine: personalise(MODEL, given.rig, uv, np.where(np.isfinite(uv[..., 0]), 1.0,
+                                                                np.nan),
+                                joint_prior_mean=mean, joint_prior_std=std, max_frames=30,
+                                refine_cameras=refine)
+            for refine in (False, True)}
+    return seq, points, given, fits
+
+
+def test_refines_a_calibration_that_is_off(miscalibrated):
+    """Refined, the cameras image the animal where the rig that rendered does, and each
+    camera's noise is the 0.5 px that was added; not refined, the calibration's error passes
+    for noise of the worse cameras."""
+    seq, points, given, fits = miscalibrated
+    kept, refined = fits[False], fits[True]
+    assert kept.rig is None and kept.camera_shift_px is None
+    true_uv = seq.rig.project(points)
+
+    def rms(rig):
+        return float(np.sqrt(np.mean(np.sum((rig.project(points) - true_uv) ** 2, -1))))
+
+    assert rms(given.rig) == pytest.approx(1.5, rel=1e-6)
+    assert rms(refined.rig) < 0.5 * rms(given.rig)
+    np.testing.assert_allclose(refined.camera_sigma_px, 0.5, rtol=0.2)
+    assert kept.camera_sigma_px.max() > 0.8
+    # what the refinement moved is what was wrong, camera by camera
+    wrong = np.sqrt(np.mean(np.sum((given.rig.project(points) - true_uv) ** 2, -1), axis=(0, 2)))
+    assert np.corrcoef(refined.camera_shift_px, wrong)[0, 1] > 0.8
+    # the rig keeps the lab's world frame: the cameras' centres come nearer the true ones
+    off = np.linalg.norm(given.rig.centers - seq.rig.centers, axis=-1)
+    moved = np.linalg.norm(refined.rig.centers - seq.rig.centers, axis=-1)
+    assert np.mean(moved) < np.mean(off), (moved, off)
+
+
+def test_refining_a_right_calibration_costs_nothing(mismatched):
+    """Refining the rig that rendered leaves the fit as good as without (each camera's noise,
+    the markers' 3D error against the true animal). The cameras do move, by up to half a
+    pixel of the animal's image on this short flight: the data barely tell some of their
+    corrections from the animal's poses; what matters is that nothing gets worse."""
+    seq, animal, q, uv, kept = mismatched
+    mean, std = _prior()
+    p = personalise(MODEL, seq.rig, uv, np.where(np.isfinite(uv[..., 0]), 1.0, np.nan),
+                    joint_prior_mean=mean, joint_prior_std=std, max_frames=30,
+                    refine_cameras=True)
+    np.testing.assert_allclose(p.camera_sigma_px, kept.camera_sigma_px, rtol=0.03)
+    truth = animal.marker_positions(q)
+
+    def error(fit):
+        return np.median(np.linalg.norm(fit.model.marker_positions(fit.poses)
+                                        - truth[fit.frames], axis=-1))
+
+    assert error(p) <= 1.1 * error(kept) + 5e-5
+    assert p.camera_shift_px.max() < 0.6

@@ -10,6 +10,7 @@ from batbench.io import (
     load_dltdv_recording,
     open_sequence,
     open_track,
+    read_calibration,
     read_dltdv_xyz,
 )
 from batbench.sim import SimulationConfig, simulate
@@ -142,10 +143,22 @@ def test_track_twelve_markers_and_a_custom_body_marker(sequence, dltdv_files, tm
     assert np.median(err[:, -1]) < 0.0015
     animal = out.with_suffix(".animal.toml")
     assert animal.exists()
+    assert ds.attrs["calibration_refined"] == 0                  # the calibration as given
+    assert not out.with_suffix(".calibration.toml").exists()
     again = tmp_path / "again.nc"
     assert main([*args, "--out", str(again), "--animal", str(animal)]) == 0
     np.testing.assert_allclose(open_track(again).segment_length.values,
                                ds.segment_length.values)
+    # asked, the personalisation refines the cameras; the track goes through them and the
+    # refined calibration is written beside it
+    refined_out = tmp_path / "refined.nc"
+    assert main([*args, "--out", str(refined_out), "--refine-calibration"]) == 0
+    assert "calibration refined from the recording" in capsys.readouterr().out
+    r = open_track(refined_out)
+    assert r.attrs["calibration_refined"] == 1
+    assert (r.calibration_shift.values > 0).all() and np.isfinite(r.calibration_shift).all()
+    refined = read_calibration(refined_out.with_suffix(".calibration.toml"))
+    assert refined.names == tuple(r.camera.values)
     bad = tmp_path / "bad_map.toml"
     bad.write_text('[markers]\npt1 = { segment = "wing", name = "x" }\n')
     assert main([*args[:8], str(bad), *args[9:], "--out", str(again)]) == 2

@@ -31,12 +31,15 @@ class Animal(NamedTuple):
         3D variance of each marker's skin sliding, m² (shared by the marker's cameras).
     messages : list of str
         What to tell the user.
+    rig : CameraRig or None
+        The calibration refined from this recording, to track through (None: the one given).
     """
 
     model: object
     personalisation: object
     skin_var: np.ndarray | None
     messages: list
+    rig: object = None
 
 
 def given_animal(animal, model) -> Animal:
@@ -61,7 +64,7 @@ def given_animal(animal, model) -> Animal:
 
 
 def learn_animal(model, rig, observations, available, joint_prior, *, required: bool,
-                 noise_from_data: bool) -> Animal | None:
+                 noise_from_data: bool, refine_calibration: bool = False) -> Animal | None:
     """Estimate the animal's bones and markers from the observations (see personalise).
 
     Parameters
@@ -80,6 +83,8 @@ def learn_animal(model, rig, observations, available, joint_prior, *, required: 
         Raise :class:`PersonalisationError` when the recording cannot personalise the model;
         otherwise return an unchanged animal that says why.
     noise_from_data : bool
+    refine_calibration : bool
+        Also refine the cameras (the returned animal's ``rig``).
 
     Returns
     -------
@@ -92,7 +97,8 @@ def learn_animal(model, rig, observations, available, joint_prior, *, required: 
     try:
         p = personalise(model, rig, uv, sigma, available=available,
                         joint_prior_mean=joint_prior[0], joint_prior_std=joint_prior[1],
-                        min_markers=min(6, int(available.sum())))
+                        min_markers=min(6, int(available.sum())),
+                        refine_cameras=refine_calibration)
     except PersonalisationError as exc:
         if required:
             raise
@@ -109,7 +115,12 @@ def learn_animal(model, rig, observations, available, joint_prior, *, required: 
         sigma[imported] = np.broadcast_to(cam[None, :, None], sigma.shape)[imported]
         messages.append("2D noise per camera from the recording: " + ", ".join(
             f"{n} {s:.2f} px" for n, s in zip(rig.names, cam, strict=True)))
-    return Animal(p.model, p, p.marker_sigma_3d ** 2, messages)
+    if p.rig is not None:
+        messages.append("calibration refined from the recording: each camera's image of the "
+                        "animal moved by " + ", ".join(
+                            f"{n} {s:.2f} px" for n, s in zip(rig.names, p.camera_shift_px,
+                                                             strict=True)) + " (RMS)")
+    return Animal(p.model, p, p.marker_sigma_3d ** 2, messages, p.rig)
 
 
 def animal_variances(personalisation):

@@ -282,6 +282,15 @@ class TrackerConfig:
     noise_from_data : bool
         With personalisation, imported observations take each camera's 2D noise estimated
         from the recording (the bundle adjustment's residuals) instead of their own sigma.
+    refine_calibration : bool
+        With personalisation, also refine each camera of the calibration from the recording
+        (rotation, translation, focal length, principal point; see
+        :mod:`batbench.tracker.personalise`) and track through the refined rig: a calibration
+        1 px off otherwise bends the animal's joints (simulated: legs 4-6 degrees). Off by
+        default: the track's 3D then leaves the lab's own triangulation by about the
+        calibration's error (measured on lab-like Brown flights: hidden points' median against
+        the lab's 3D 0.4-0.6 mm -> 0.6-1.2 mm, against the truth 1.2-1.5 -> 0.9-1.2 mm). The
+        refinement is recorded in the track (``calibration_shift``), the CLI writes it.
     noise_level_frames : int
         Where the noise is learnt from the data (``noise_from_data`` on a personalised or
         ``--animal`` track), the data's 2D sigmas are also scaled, frame by frame, by a level
@@ -323,6 +332,7 @@ class TrackerConfig:
     min_markers_init: int = 20
     allow_unobserved: bool = False
     noise_from_data: bool = True
+    refine_calibration: bool = False
     noise_level_frames: int = 30
     restart_after: int = 3
     track_before_start: bool = True

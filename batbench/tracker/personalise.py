@@ -24,6 +24,19 @@ complement over the frames solves it in seconds (SciPy's sparse trust-region sol
 minutes on the same problem); the same Schur complement of the Gauss–Newton Hessian then gives
 the standard deviations of the shared parameters directly.
 
+With ``refine_cameras`` (``TrackerConfig.refine_calibration``, ``batbench track
+--refine-calibration``; off by default) the fit also refines each camera of the
+calibration: its rotation about its own centre, its translation, its focal length and its
+principal point (nine numbers, each in units that move the points by about a pixel, with a
+Gaussian prior of ``camera_prior_px`` about the calibration given). Real wand and DLT
+calibrations are 1-5 px off; a rigid animal fitted through such a rig bends its joints to make
+the views agree (measured on a simulated flight whose calibration is 1 px RMS off: the legs'
+angles 4-6 degrees off, against 1.7 with the rig that rendered; refined, every camera's noise
+estimate came back to the simulator's 0.5 px from 0.5-1.5 px and the track matched the one
+through the true rig). The world frame stays the lab's: a rotation, shift or scaling of every
+camera together changes no residual, and the prior keeps the one that moves the cameras
+least.
+
 The reprojection residuals at the solution also give each camera's 2D noise (a robust,
 degrees-of-freedom-corrected RMS), which the tracker uses instead of an assumed 0.5 px: it
 holds what the rigid model cannot follow (skin sliding) as well as the digitising noise, which
@@ -32,6 +45,7 @@ is what the filter's innovations will see.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -87,6 +101,10 @@ class Personalisation:
         stay close to the model's.
     messages : tuple of str
         What was dropped or left to the prior, for the user.
+    rig : CameraRig or None
+        The calibration refined by the fit (None: the cameras were not refined).
+    camera_shift_px : (n_camera,) ndarray or None
+        How far the refinement moved each camera's image of the fitted markers, px RMS.
     """
 
     model: object
@@ -102,6 +120,8 @@ class Personalisation:
     rms_whitened: float
     determined: tuple[str, ...]
     messages: tuple[str, ...] = ()
+    rig: object = None
+    camera_shift_px: np.ndarray | None = None
 
 
 def _select_frames(uv, max_frames, min_markers):
@@ -116,7 +136,8 @@ def _select_frames(uv, max_frames, min_markers):
 def personalise(model, rig, uv, sigma, *, joint_prior_mean, joint_prior_std, available=None,
                 max_frames=120, min_frames=10, min_markers=6, offset_prior_std=0.003,
                 free_offset_std=0.05, length_prior_rel_std=0.15, loss_scale=3.0,
-                max_epipolar_sigma=8.0, progress=False) -> Personalisation:
+                max_epipolar_sigma=8.0, refine_cameras=False, camera_prior_px=1.0,
+                progress=False) -> Personalisation:
     """Estimate the filmed animal's bone lengths and marker offsets from its recording.
 
     Parameters
@@ -144,6 +165,11 @@ def personalise(model, rig, uv, sigma, *, joint_prior_mean, joint_prior_std, ava
         Prior spread of each bone length, relative to the model's.
     loss_scale : float
         Whitened residual beyond which the soft-L1 loss stops growing quadratically.
+    refine_cameras : bool
+        Also refine the calibration (see the module's docstring); the result's ``rig``.
+    camera_prior_px : float
+        Prior spread of each of a camera's nine corrections, in pixels of image motion. One
+        pixel each is about 3 px of reprojection RMS in all (real calibrations: 1-5 px).
     progress : bool
         Show a progress bar over the frames' starting fits.
 
@@ -213,9 +239,92 @@ def personalise(model, rig, uv, sigma, *, joint_prior_mean, joint_prior_std, ava
     S = np.where(np.isfinite(sigma[frames]), sigma[frames], 1.0)
     size = float(np.median([s for _, s in starts]))
     q_ref = np.stack([q for q, _ in starts])
-    return _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, ba_std,
-                          available, offset_prior_std, free_offset_std, length_prior_rel_std,
-                          loss_scale, tuple(messages))
+    fit = functools.partial(_bundle_adjust, model, U=U, S=S, frames=frames, q_ref=q_ref,
+                            size=size, prior_mean=prior_mean, prior_std=ba_std,
+                            available=available, offset_prior_std=offset_prior_std,
+                            free_offset_std=free_offset_std,
+                            length_prior_rel_std=length_prior_rel_std, loss_scale=loss_scale,
+                            messages=tuple(messages))
+    if not refine_cameras:
+        return fit(rig)
+    # the cameras first, jointly with the animal; then the whole personalisation again through
+    # the refined rig: the views that the calibration's error made disagree (dropped above)
+    # and the starting poses it bent come back right only through the refined cameras
+    cameras = fit(rig, cam_units=_camera_units(rig, U), camera_prior_px=camera_prior_px)
+    again = personalise(model, cameras.rig, uv, sigma, joint_prior_mean=joint_prior_mean,
+                        joint_prior_std=joint_prior_std, available=available,
+                        max_frames=max_frames, min_frames=min_frames, min_markers=min_markers,
+                        offset_prior_std=offset_prior_std, free_offset_std=free_offset_std,
+                        length_prior_rel_std=length_prior_rel_std, loss_scale=loss_scale,
+                        max_epipolar_sigma=max_epipolar_sigma, progress=progress)
+    return replace(again, rig=cameras.rig, camera_shift_px=cameras.camera_shift_px)
+
+
+#: a camera's corrections: rotation about its centre (3), translation (3), focal length, principal
+#: point (2)
+N_CAMERA_PARAMETERS = 9
+
+
+def _camera_units(rig, U):
+    """Per camera, the size of each correction that moves its points by about one pixel
+    ``(C, 9)`` (as :func:`batbench.sim.rig.perturb_rig` draws them): rotation about the image
+    axes ``1/f`` rad, about the optical axis ``1/r``; lateral translation ``Z/f`` m, along the
+    axis ``Z/r``; focal length ``1/r`` (relative); principal point 1 px. ``f`` the focal
+    length, ``r`` the RMS radius of the camera's points about its principal point, ``Z`` the
+    depth of the triangulated points' median."""
+    pts = triangulate(rig, U).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(1)]
+    centre = np.median(pts, 0) if pts.size else np.zeros(3)
+    units = np.empty((len(rig), N_CAMERA_PARAMETERS))
+    for c, cam in enumerate(rig):
+        f = float(cam.K[0, 0])
+        uv = U[:, c][np.isfinite(U[:, c]).all(-1)]
+        r = float(np.sqrt(np.mean(np.sum((uv - cam.K[:2, 2]) ** 2, -1)))) if uv.size else 0.0
+        r = max(r, 0.05 * max(cam.size))          # a camera with its points near its centre
+        Z = max(float(cam.depth(centre[None])[0]), 1e-3)
+        units[c] = [1 / f, 1 / f, 1 / r, Z / f, Z / f, Z / r, 1 / r, 1.0, 1.0]
+    return units
+
+
+def refined_rig(rig, corrections, units):
+    """The rig with each camera corrected: ``corrections (C, 9)`` in the units of
+    :func:`_camera_units` (rotation about the camera's centre, translation in its own frame,
+    relative focal length, principal point)."""
+    from batbench.cameras import CameraRig
+    from batbench.model.rotations import rotvec_to_matrix
+
+    d = np.asarray(corrections, float).reshape(len(rig), N_CAMERA_PARAMETERS) * units
+    cams = []
+    for cam, p in zip(rig, d, strict=True):
+        R = rotvec_to_matrix(p[:3]) @ cam.R
+        t = R @ (cam.R.T @ cam.t) + p[3:6]         # the centre kept, then moved by p[3:6]
+        K = cam.K.copy()
+        K[0, 0] *= 1 + p[6]
+        K[1, 1] *= 1 + p[6]
+        K[0, 2] += p[7]
+        K[1, 2] += p[8]
+        cams.append(cam.replace(R=R, t=t, K=K))
+    return CameraRig(tuple(cams))
+
+
+def _gauge(rig, units):
+    """Seven combinations ``(7, C * 9)`` of the cameras' corrections that a rotation, shift or
+    scaling of the whole rig (with the animal) would make, and no residual sees: the mean
+    rotation of the cameras (world axes), the mean shift of their centres, and the mean
+    stretch of the centres about their centroid. Held at zero they keep the world frame the
+    lab's calibration gave (first order), each row in pixels of image motion."""
+    C = len(rig)
+    G = np.zeros((7, C, N_CAMERA_PARAMETERS))
+    centres = np.stack([-cam.R.T @ cam.t for cam in rig])
+    spread = centres - centres.mean(0)
+    spread /= np.maximum(np.linalg.norm(spread, axis=1, keepdims=True), 1e-9)
+    for c, cam in enumerate(rig):
+        u = units[c]
+        G[:3, c, :3] = cam.R.T * u[:3] / u[0]           # camera-frame turn, in world axes
+        shift = -cam.R.T * u[3:6] / u[3]                # the centre's shift, world axes
+        G[3:6, c, 3:6] = shift
+        G[6, c, 3:6] = spread[c] @ shift
+    return G.reshape(7, -1) / C
 
 
 class _Problem:
@@ -224,20 +333,36 @@ class _Problem:
     Parameters per frame ``p (K, 6 + n_joint)``: body position, rotation vector about the
     frame's starting orientation, joint angles. Shared ``g (n_glob,)``: log overall size, log
     ratio of each bone to the model's, offsets of the markers the recording has (metres at the
-    model's scale).
+    model's scale), then with ``cam_units`` each camera's nine corrections
+    (:func:`refined_rig`).
     """
 
-    def __init__(self, model, rig, U, S, q_ref, size, free):
-        self.model, self.rig, self.U, self.q_ref, self.size, self.free = (
+    def __init__(self, model, rig, U, S, q_ref, size, free, cam_units=None):
+        self.model, self.given_rig, self.U, self.q_ref, self.size, self.free = (
             model, rig, U, q_ref, size, free)
+        self.cam_units = cam_units
+        self.n_cam = 0 if cam_units is None else cam_units.size
+        self.rig, self._rig_key = rig, None
         self.w = np.where(np.isfinite(U).all(-1), 1.0 / S, 0.0)             # (K, C, M)
         self.U0 = np.nan_to_num(U)
         self.n_seg = len(model.segments)
         self.L0 = model.default_lengths
         self.base_offsets = model.offsets
 
+    def rig_for(self, g):
+        """The rig of the shared parameters ``g`` (their camera part, the same across a batch
+        of probes); sets ``self.rig``."""
+        if self.n_cam:
+            cams = np.asarray(g)[..., g.shape[-1] - self.n_cam:].reshape(-1, self.n_cam)[0]
+            key = cams.tobytes()
+            if key != self._rig_key:
+                self.rig = refined_rig(self.given_rig, cams, self.cam_units)
+                self._rig_key = key
+        return self.rig
+
     def unpack_global(self, g):
         """``g (..., n_glob)`` -> scale (...), lengths (..., n_seg), offsets (..., M, 3)."""
+        g = np.asarray(g)[..., :g.shape[-1] - self.n_cam]
         n = self.n_seg
         offsets = np.broadcast_to(self.base_offsets, (*g.shape[:-1], *self.base_offsets.shape))
         offsets = offsets.copy()
@@ -255,12 +380,13 @@ class _Problem:
 
     def whitened(self, P, g):
         """Whitened reprojection residuals ``(..., K, C, M, 2)`` (0 where not observed)."""
+        rig = self.rig_for(g)
         scale, lengths, offsets = self.unpack_global(g)
         q = self.poses(P)
         xyz = self.model.marker_positions(q, lengths=lengths[..., None, :],
                                           scale=scale[..., None], offsets=offsets[..., None, :,
                                                                                   :])
-        return (self.rig.project(xyz) - self.U0) * self.w[..., None]
+        return (rig.project(xyz) - self.U0) * self.w[..., None]
 
     def jacobians(self, P, g, r0, step=1e-6):
         """Forward-difference Jacobians: per frame ``(K, C*M*2, n_pose)``, shared
@@ -279,19 +405,33 @@ class _Problem:
         rg = self.whitened(np.broadcast_to(P, (n_fd, *P.shape)), gp)
         Jg = np.zeros((K, r0[0].size, n_glob))
         Jg[..., :n_fd] = ((rg - r0).reshape(n_fd, K, -1) / step).transpose(1, 2, 0)
+        rig = self.rig_for(g)
+        scale, lengths, offsets = self.unpack_global(g)
+        q = self.poses(P)
+        xyz = self.model.marker_positions(q, lengths=lengths, scale=scale,
+                                          offsets=offsets)                     # (K, M, 3)
         if self.free.size:
-            scale, lengths, offsets = self.unpack_global(g)
-            q = self.poses(P)
-            xyz = self.model.marker_positions(q, lengths=lengths, scale=scale,
-                                              offsets=offsets)                 # (K, M, 3)
             f = self.free
             rot = self.model.marker_rotations(q, scale=scale)[:, f]           # (K, F, 3, 3)
-            Jp = projection_jacobian(self.rig, xyz[:, f])                     # (K, C, F, 2, 3)
+            Jp = projection_jacobian(rig, xyz[:, f])                          # (K, C, F, 2, 3)
             d = np.einsum("kcfai,kfij->kcfaj", Jp, rot) * (
                 scale * self.model.scale * self.w[:, :, f])[..., None, None]
             block = np.zeros((K, r0.shape[1], self.model.n_marker, 2, f.size, 3))
             block[:, :, f, :, np.arange(f.size), :] = np.moveaxis(d, 2, 0)
-            Jg[..., n_fd:] = block.reshape(K, -1, f.size * 3)
+            Jg[..., n_fd:n_glob - self.n_cam] = block.reshape(K, -1, f.size * 3)
+        if self.n_cam:
+            # a camera's corrections move only its own points: differences of its projection
+            uv = rig.project(xyz)                                              # (K, C, M, 2)
+            cams = g[n_glob - self.n_cam:].reshape(len(rig), -1)
+            M = xyz.shape[1]
+            for c in range(len(rig)):
+                for i in range(cams.shape[1]):
+                    probe = np.zeros_like(cams)
+                    probe[c, i] = step * 100             # corrections are O(1) in pixels
+                    cam = refined_rig(self.given_rig, cams + probe, self.cam_units)[c]
+                    d = (cam.project(xyz) - uv[:, c]) / (step * 100) * self.w[:, c, :, None]
+                    col = n_glob - self.n_cam + c * cams.shape[1] + i
+                    Jg[:, c * M * 2:(c + 1) * M * 2, col] = d.reshape(K, -1)
         return Jl, Jg
 
 
@@ -388,17 +528,24 @@ def _kept_fraction(A, p_prior_std, n_glob, n_obs):
 
 def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std, available,
                    offset_prior_std, free_offset_std, length_prior_rel_std, loss_scale,
-                   messages, max_iterations=40) -> Personalisation:
+                   messages, max_iterations=40, cam_units=None,
+                   camera_prior_px=1.0) -> Personalisation:
     K, C, M = U.shape[:3]
     n_j, n_seg = model.n_q - 7, len(model.segments)
     n_pose = 6 + n_j
     free = np.flatnonzero(available)
-    prob = _Problem(model, rig, U, S, q_ref, size, free)
+    prob = _Problem(model, rig, U, S, q_ref, size, free, cam_units)
     # Gaussian priors on the shared parameters (information, diagonal): size free in practice
     offset_std = np.where(model.offset_given[free], offset_prior_std, free_offset_std)
     g_prior_std = np.concatenate([[0.5], np.full(n_seg, length_prior_rel_std),
-                                  np.repeat(offset_std, 3)])
+                                  np.repeat(offset_std, 3), np.full(prob.n_cam, camera_prior_px)])
     n_glob = g_prior_std.size
+    # the world frame: the rig's rotation, shift and scale as a whole held (1e-3 px)
+    gauge_info = np.zeros((n_glob, n_glob))
+    if prob.n_cam:
+        G = np.zeros((7, n_glob))
+        G[:, n_glob - prob.n_cam:] = _gauge(rig, cam_units)
+        gauge_info = G.T @ G / 1e-3**2
     p_prior_std = np.concatenate([np.full(6, np.inf), prior_std])     # poses: joints only
     p_prior_mean = np.concatenate([np.zeros(6), prior_mean])
     lo = np.concatenate([[-np.inf] * 6, model.limits[model.joint_slice, 0]])
@@ -416,7 +563,7 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     def total_cost(P, g, r):
         rho, _ = robust(r)
         return (rho.sum() + (((P - p_prior_mean) / p_prior_std) ** 2).sum()
-                + ((g / g_prior_std) ** 2).sum()) / 2
+                + ((g / g_prior_std) ** 2).sum() + g @ gauge_info @ g) / 2
 
     def normal_equations(P, g, r):
         """IRLS Gauss-Newton blocks: per frame ``A (K, n_pose, n_pose)``, coupling
@@ -432,9 +579,10 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
         A[:, np.arange(n_pose), np.arange(n_pose)] += 1 / p_prior_std**2
         B = JlW @ Jg
         JgW = Jg * W
-        Cg = JgW.reshape(-1, n_glob).T @ Jg.reshape(-1, n_glob) + np.diag(1 / g_prior_std**2)
+        Cg = (JgW.reshape(-1, n_glob).T @ Jg.reshape(-1, n_glob) + np.diag(1 / g_prior_std**2)
+              + gauge_info)
         bl = -(JlW @ rf)[..., 0] - (P - p_prior_mean) / p_prior_std**2
-        bg = -JgW.reshape(-1, n_glob).T @ rf.reshape(-1) - g / g_prior_std**2
+        bg = -JgW.reshape(-1, n_glob).T @ rf.reshape(-1) - g / g_prior_std**2 - gauge_info @ g
         return A, B, Cg, bl, bg
 
     def solve(P, g):
@@ -477,7 +625,7 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     camera_sigma = _camera_noise(np.linalg.norm(r, axis=-1) * S, seen, keep_dof)
     if np.isfinite(camera_sigma).all():
         S = np.broadcast_to(camera_sigma[None, :, None], S.shape)
-        prob = _Problem(model, rig, U, S, q_ref, size, free)
+        prob = _Problem(model, rig, U, S, q_ref, size, free, cam_units)
         P, g, r, cost = solve(P, g)
 
     # ---- standard deviations of the shared parameters: the Schur complement at the solution,
@@ -493,7 +641,8 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     p_info, g_info = 1 / p_prior_std**2, 1 / g_prior_std**2
     A = (A - p_info * np.eye(n_pose)) / variance_factor + p_info * np.eye(n_pose)
     B = B / variance_factor
-    Cg = (Cg - np.diag(g_info)) / variance_factor + np.diag(g_info)
+    g_info = np.diag(g_info) + gauge_info
+    Cg = (Cg - g_info) / variance_factor + g_info
     AiB = np.linalg.solve(A, B)                                       # d pose / d shared
     schur = Cg - B.reshape(-1, n_glob).T @ AiB.reshape(-1, n_glob)
     cov_g = np.linalg.inv(schur)
@@ -506,7 +655,7 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     phys_lengths = scale * lengths
     lengths_std = phys_lengths * np.sqrt(np.clip(var_log, 0, None))
     offsets_std = np.full((M, 3), np.nan)
-    offsets_std[free] = std_g[1 + n_seg:].reshape(-1, 3) * scale * model.scale
+    offsets_std[free] = std_g[1 + n_seg:n_glob - prob.n_cam].reshape(-1, 3) * scale * model.scale
     # a length is determined by the recording when its sd is well below what the priors alone
     # leave: the length prior's, or for a bone that ends in a marker and carries nothing else
     # (d3-d5 tips, thumb, tibia) the split of the one sum the data see (length + that marker's
@@ -530,7 +679,14 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
     res_px = np.linalg.norm(r, axis=-1) * S                           # (K, C, M) px
     camera_sigma = _camera_noise(res_px, seen, keep_dof)
     rms = float(np.sqrt(np.mean(r[seen] ** 2)))
-    skin = _skin_sigma(model, rig, U, q, scale, lengths, offsets, camera_sigma)
+    new_rig = prob.rig_for(g)
+    skin = _skin_sigma(model, new_rig, U, q, scale, lengths, offsets, camera_sigma)
+    shift = None
+    if prob.n_cam:
+        xyz = model.marker_positions(q, lengths=lengths, scale=scale, offsets=offsets)
+        moved = np.linalg.norm(new_rig.project(xyz) - rig.project(xyz), axis=-1)   # (K, C, M)
+        moved = np.where(seen, moved, np.nan)
+        shift = np.sqrt(np.nanmean(moved**2, axis=(0, 2)))
     animal = replace(model, scale=model.scale * float(scale)).personalised(
         lengths=phys_lengths, marker_offsets=offsets)
     return Personalisation(model=animal, lengths=phys_lengths, lengths_std=lengths_std,
@@ -538,4 +694,5 @@ def _bundle_adjust(model, rig, U, S, frames, q_ref, size, prior_mean, prior_std,
                            camera_sigma_px=camera_sigma, frames=frames, poses=q,
                            pose_std=np.sqrt(np.clip(pose_var, 0, None)),
                            marker_sigma_3d=skin,
-                           rms_whitened=rms, determined=determined, messages=messages)
+                           rms_whitened=rms, determined=determined, messages=messages,
+                           rig=new_rig if prob.n_cam else None, camera_shift_px=shift)

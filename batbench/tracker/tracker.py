@@ -157,7 +157,8 @@ class Tracker(UserEdits, TrackReadout, Interaction):
             with self._blas_limits():
                 self._set_animal(learn_animal(
                     self.model, self.rig, self._obs, self._available, self._joint_prior,
-                    required=personalise is True, noise_from_data=self.config.noise_from_data))
+                    required=personalise is True, noise_from_data=self.config.noise_from_data,
+                    refine_calibration=self.config.refine_calibration))
         self._h = MeasurementFunction(self.model, self.rig, self.layout,
                                       limits=self.model.limits if self.config.enforce_limits
                                       else None)
@@ -232,6 +233,8 @@ class Tracker(UserEdits, TrackReadout, Interaction):
         its skin noise; what it says goes to ``messages``."""
         self.model, self.personalisation = animal.model, animal.personalisation
         self._skin_var = animal.skin_var
+        if animal.rig is not None:      # refined from this recording: tracked through it
+            self.rig = animal.rig
         self.messages += animal.messages
 
     @functools.cached_property
