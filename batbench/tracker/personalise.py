@@ -34,8 +34,8 @@ the views agree (measured on a simulated flight whose calibration is 1 px RMS of
 angles 4-6 degrees off, against 1.7 with the rig that rendered; refined, every camera's noise
 estimate came back to the simulator's 0.5 px from 0.5-1.5 px and the track matched the one
 through the true rig). The world frame stays the lab's: a rotation, shift or scaling of every
-camera together changes no residual, and the prior keeps the one that moves the cameras
-least.
+camera together (with the animal) changes no residual, so the rig's mean rotation, shift and
+stretch are held to the calibration given (:func:`_gauge`).
 
 The reprojection residuals at the solution also give each camera's 2D noise (a robust,
 degrees-of-freedom-corrected RMS), which the tracker uses instead of an assumed 0.5 px: it
@@ -286,25 +286,30 @@ def _camera_units(rig, U):
     return units
 
 
+def _refined_camera(cam, p):
+    """``cam`` corrected by ``p (9,)`` in physical units (rad, m, relative, px): rotated about
+    its centre, its centre moved in its own frame, focal length scaled, principal point
+    shifted."""
+    from batbench.model.rotations import rotvec_to_matrix
+
+    R = rotvec_to_matrix(p[:3]) @ cam.R
+    t = R @ (cam.R.T @ cam.t) + p[3:6]             # the centre kept, then moved by p[3:6]
+    K = cam.K.copy()
+    K[0, 0] *= 1 + p[6]
+    K[1, 1] *= 1 + p[6]
+    K[0, 2] += p[7]
+    K[1, 2] += p[8]
+    return cam.replace(R=R, t=t, K=K)
+
+
 def refined_rig(rig, corrections, units):
     """The rig with each camera corrected: ``corrections (C, 9)`` in the units of
     :func:`_camera_units` (rotation about the camera's centre, translation in its own frame,
     relative focal length, principal point)."""
     from batbench.cameras import CameraRig
-    from batbench.model.rotations import rotvec_to_matrix
 
     d = np.asarray(corrections, float).reshape(len(rig), N_CAMERA_PARAMETERS) * units
-    cams = []
-    for cam, p in zip(rig, d, strict=True):
-        R = rotvec_to_matrix(p[:3]) @ cam.R
-        t = R @ (cam.R.T @ cam.t) + p[3:6]         # the centre kept, then moved by p[3:6]
-        K = cam.K.copy()
-        K[0, 0] *= 1 + p[6]
-        K[1, 1] *= 1 + p[6]
-        K[0, 2] += p[7]
-        K[1, 2] += p[8]
-        cams.append(cam.replace(R=R, t=t, K=K))
-    return CameraRig(tuple(cams))
+    return CameraRig(tuple(_refined_camera(cam, p) for cam, p in zip(rig, d, strict=True)))
 
 
 def _gauge(rig, units):
@@ -315,7 +320,7 @@ def _gauge(rig, units):
     lab's calibration gave (first order), each row in pixels of image motion."""
     C = len(rig)
     G = np.zeros((7, C, N_CAMERA_PARAMETERS))
-    centres = np.stack([-cam.R.T @ cam.t for cam in rig])
+    centres = rig.centers
     spread = centres - centres.mean(0)
     spread /= np.maximum(np.linalg.norm(spread, axis=1, keepdims=True), 1e-9)
     for c, cam in enumerate(rig):
@@ -424,12 +429,13 @@ class _Problem:
             uv = rig.project(xyz)                                              # (K, C, M, 2)
             cams = g[n_glob - self.n_cam:].reshape(len(rig), -1)
             M = xyz.shape[1]
-            for c in range(len(rig)):
+            h = step * 100                                   # corrections are O(1) in pixels
+            for c, given in enumerate(self.given_rig):
                 for i in range(cams.shape[1]):
-                    probe = np.zeros_like(cams)
-                    probe[c, i] = step * 100             # corrections are O(1) in pixels
-                    cam = refined_rig(self.given_rig, cams + probe, self.cam_units)[c]
-                    d = (cam.project(xyz) - uv[:, c]) / (step * 100) * self.w[:, c, :, None]
+                    probe = cams[c].copy()
+                    probe[i] += h
+                    cam = _refined_camera(given, probe * self.cam_units[c])
+                    d = (cam.project(xyz) - uv[:, c]) / h * self.w[:, c, :, None]
                     col = n_glob - self.n_cam + c * cams.shape[1] + i
                     Jg[:, c * M * 2:(c + 1) * M * 2, col] = d.reshape(K, -1)
         return Jl, Jg

@@ -92,7 +92,7 @@ def write_animal(ds: xr.Dataset, model, personalisation=None) -> None:
                                np.full((M, 3), np.nan) if p is None else p.offsets_std)
     if p is not None:
         ds["camera_sigma"] = (schema.CAMERA, p.camera_sigma_px)
-    refined = p is not None and getattr(p, "camera_shift_px", None) is not None
+    refined = p is not None and p.camera_shift_px is not None
     if refined:
         ds["calibration_shift"] = (schema.CAMERA, p.camera_shift_px)
     ds.attrs["personalised"] = int(p is not None)
